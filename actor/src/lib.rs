@@ -1,0 +1,10 @@
+//! The rollout worker's side of training: stepping an environment, choosing actions (random
+//! start phase, the learner's stochastic policy, or deterministic evaluation) and turning each
+//! step into a transition for whatever sink consumes it (the in-process learner or, in the
+//! cluster, the learner service).
+
+mod policy;
+mod rollout;
+
+pub use policy::{ActionChoice, ActionSource, choose_action};
+pub use rollout::{EpisodeEnd, EvalSummary, Rollout, StepRecord, episode_seed, evaluate};

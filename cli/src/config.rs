@@ -1,0 +1,285 @@
+//! The resolved configuration of a training run: preset, then the `--config` TOML file, then
+//! command-line flags. Every run folder records the result as `config.toml`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use selftransfer_learner::{Preset, SacConfig};
+use serde::{Deserialize, Serialize};
+
+/// The learning method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Plain Soft Actor-Critic.
+    Sac,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub env: String,
+    pub method: Method,
+    pub preset: Preset,
+    pub seed: u64,
+    /// Total environment steps.
+    pub steps: u64,
+    /// `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// libtorch intra-op threads (0: libtorch's default, one per core).
+    pub threads: usize,
+    /// A checkpoint is written at the first episode end after every this many steps.
+    pub checkpoint_every_steps: u64,
+    /// Checkpoints kept on disk (the newest).
+    pub keep_checkpoints: usize,
+    /// Training diagnostics (losses, alpha, entropy) are logged every this many updates.
+    pub diagnostics_every_updates: u64,
+    pub sac: SacConfig,
+}
+
+/// Flags shared by every command that trains.
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Environment name (see `selftransfer env list`).
+    #[arg(long)]
+    pub env: Option<String>,
+    #[arg(long, value_enum)]
+    pub method: Option<Method>,
+    /// Hyperparameter preset: `paper` (the paper's SAC) or `sb3` (Stable-Baselines3 defaults).
+    #[arg(long)]
+    pub preset: Option<Preset>,
+    /// A TOML file with any of the run's settings (`[sac]` holds the hyperparameters).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Total environment steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// cpu (default), cuda or cuda:N.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// libtorch threads (0 = one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long)]
+    pub checkpoint_every_steps: Option<u64>,
+    #[arg(long)]
+    pub keep_checkpoints: Option<usize>,
+    #[arg(long)]
+    pub diagnostics_every_updates: Option<u64>,
+    #[command(flatten)]
+    pub sac: SacArgs,
+}
+
+/// SAC hyperparameters (each overrides the preset and the config file).
+#[derive(Args, Debug, Clone, Default)]
+pub struct SacArgs {
+    #[arg(long, help_heading = "SAC")]
+    pub gamma: Option<f64>,
+    #[arg(long, help_heading = "SAC")]
+    pub tau: Option<f64>,
+    #[arg(long, help_heading = "SAC")]
+    pub batch_size: Option<usize>,
+    #[arg(long, help_heading = "SAC")]
+    pub buffer_size: Option<usize>,
+    /// Steps with uniformly random actions at the start.
+    #[arg(long, help_heading = "SAC")]
+    pub random_steps: Option<u64>,
+    /// Updates start once more than this many transitions were inserted.
+    #[arg(long, help_heading = "SAC")]
+    pub update_after: Option<u64>,
+    #[arg(long, help_heading = "SAC")]
+    pub updates_per_step: Option<f64>,
+    /// Sets the actor, critic and temperature learning rates at once.
+    #[arg(long, help_heading = "SAC")]
+    pub lr: Option<f64>,
+    #[arg(long, help_heading = "SAC")]
+    pub actor_lr: Option<f64>,
+    #[arg(long, help_heading = "SAC")]
+    pub critic_lr: Option<f64>,
+    #[arg(long, help_heading = "SAC")]
+    pub alpha_lr: Option<f64>,
+    #[arg(long, help_heading = "SAC")]
+    pub init_alpha: Option<f64>,
+    /// Entropy target (default -|A|).
+    #[arg(long, help_heading = "SAC")]
+    pub target_entropy: Option<f64>,
+    /// Hidden widths, e.g. 256,256.
+    #[arg(long, value_delimiter = ',', help_heading = "SAC")]
+    pub hidden: Option<Vec<usize>>,
+}
+
+impl SacArgs {
+    fn apply(&self, c: &mut SacConfig) {
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field.clone() { c.$field = v; } )* };
+        }
+        if let Some(lr) = self.lr {
+            (c.actor_lr, c.critic_lr, c.alpha_lr) = (lr, lr, lr);
+        }
+        set!(
+            gamma,
+            tau,
+            batch_size,
+            buffer_size,
+            random_steps,
+            update_after,
+            updates_per_step
+        );
+        set!(actor_lr, critic_lr, alpha_lr, init_alpha, hidden);
+        if let Some(v) = self.target_entropy {
+            c.target_entropy = Some(v);
+        }
+    }
+}
+
+impl TrainConfig {
+    fn defaults(preset: Preset) -> Self {
+        Self {
+            env: "pendulum".into(),
+            method: Method::Sac,
+            preset,
+            seed: 0,
+            steps: 20_000,
+            device: "cpu".into(),
+            threads: 0,
+            checkpoint_every_steps: 10_000,
+            keep_checkpoints: 3,
+            diagnostics_every_updates: 100,
+            sac: SacConfig::preset(preset),
+        }
+    }
+
+    /// Preset, then the TOML file, then flags.
+    pub fn resolve(args: &TrainArgs) -> Result<Self> {
+        let file: toml::Table = match &args.config {
+            Some(path) => toml::from_str(
+                &std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("parsing {}", path.display()))?,
+            None => toml::Table::new(),
+        };
+        let preset = match (args.preset, file.get("preset")) {
+            (Some(p), _) => p,
+            (None, Some(v)) => v
+                .as_str()
+                .unwrap_or_default()
+                .parse()
+                .map_err(anyhow::Error::msg)?,
+            (None, None) => Preset::Sb3,
+        };
+        let mut merged = toml::Table::try_from(Self::defaults(preset))?;
+        merge(&mut merged, file);
+        merged.insert("preset".into(), toml::Value::try_from(preset)?);
+        let mut cfg: TrainConfig = merged.try_into().context("invalid configuration")?;
+
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = args.$field.clone() { cfg.$field = v; } )* };
+        }
+        set!(
+            env,
+            method,
+            seed,
+            steps,
+            device,
+            threads,
+            checkpoint_every_steps,
+            keep_checkpoints,
+            diagnostics_every_updates
+        );
+        args.sac.apply(&mut cfg.sac);
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.sac.validate().map_err(anyhow::Error::msg)?;
+        selftransfer_envs::make(&self.env)?;
+        if self.steps == 0 {
+            bail!("--steps must be positive");
+        }
+        Ok(())
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+}
+
+/// Deep-merges `over` into `base` (tables merge key by key; other values replace).
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: TrainArgs,
+    }
+
+    #[test]
+    fn flags_override_file_which_overrides_preset() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(
+            &path,
+            "preset = \"paper\"\nseed = 4\n[sac]\ngamma = 0.9\ntau = 0.01\n",
+        )
+        .unwrap();
+        let cli = Cli::parse_from([
+            "x",
+            "--config",
+            path.to_str().unwrap(),
+            "--tau",
+            "0.02",
+            "--lr",
+            "5e-4",
+        ]);
+        let cfg = TrainConfig::resolve(&cli.args).unwrap();
+        assert_eq!(cfg.preset, Preset::Paper);
+        assert_eq!(cfg.sac.random_steps, 10_000, "from the paper preset");
+        assert_eq!((cfg.seed, cfg.sac.gamma, cfg.sac.tau), (4, 0.9, 0.02));
+        assert_eq!(cfg.sac.critic_lr, 5e-4);
+        let again: TrainConfig = toml::from_str(&cfg.to_toml()).unwrap();
+        assert_eq!(again, cfg);
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, "[sac]\ngama = 0.9\n").unwrap();
+        let cli = Cli::parse_from(["x", "--config", path.to_str().unwrap()]);
+        assert!(TrainConfig::resolve(&cli.args).is_err());
+        let cli = Cli::parse_from(["x", "--env", "mars"]);
+        assert!(
+            TrainConfig::resolve(&cli.args)
+                .unwrap_err()
+                .to_string()
+                .contains("unknown environment")
+        );
+        let cli = Cli::parse_from(["x", "--batch-size", "0"]);
+        assert!(TrainConfig::resolve(&cli.args).is_err());
+    }
+}

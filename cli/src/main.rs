@@ -1,0 +1,273 @@
+//! `selftransfer`: Self-Transfer reinforcement learning with Continuous Policy Intersection.
+
+mod bench;
+mod config;
+mod metrics;
+mod plot;
+mod tensorboard;
+mod train;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use selftransfer_actor::{ActionChoice, evaluate};
+use selftransfer_policy::{GaussianActor, parse_device};
+
+use crate::config::{TrainArgs, TrainConfig};
+
+#[derive(Parser)]
+#[command(
+    name = "selftransfer",
+    version,
+    about = "Self-Transfer RL with Continuous Policy Intersection"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train in one process (rollout and learner together).
+    Train {
+        #[command(flatten)]
+        args: TrainArgs,
+        /// Run folder for config, metrics, TensorBoard events, checkpoints and the plot.
+        #[arg(long, default_value = "runs/default")]
+        out: PathBuf,
+        /// Continue the run in this folder from its latest checkpoint (uses its config.toml;
+        /// `--steps` may extend it).
+        #[arg(long, value_name = "DIR", conflicts_with = "out")]
+        resume: Option<PathBuf>,
+        /// Print the summary as JSON instead of a progress bar.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Evaluate a policy (or a random / zero-action baseline) over whole episodes.
+    Eval {
+        #[arg(long, default_value = "pendulum")]
+        env: String,
+        /// A run folder (its latest checkpoint) or an actor snapshot file.
+        #[arg(long, group = "policy", required = true)]
+        checkpoint: Option<PathBuf>,
+        /// Uniformly random actions.
+        #[arg(long, group = "policy")]
+        random: bool,
+        /// All-zero actions.
+        #[arg(long, group = "policy")]
+        zero: bool,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Act with tanh(mean) instead of sampling.
+        #[arg(long)]
+        deterministic: bool,
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Environments of the registry.
+    Env {
+        #[command(subcommand)]
+        command: EnvCommand,
+    },
+    /// Throughput benchmarks, one JSON line per case.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum EnvCommand {
+    /// Names of every environment.
+    List,
+    /// Dimensions, bounds and time limit of one environment.
+    Info { name: String },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// SAC gradient updates per second (replay filled with random transitions; updates only).
+    Sac {
+        #[arg(long, default_value_t = 15)]
+        obs_dim: usize,
+        #[arg(long, default_value_t = 3)]
+        act_dim: usize,
+        #[arg(long, default_value_t = 256)]
+        batch_size: usize,
+        #[arg(long, default_value_t = 50)]
+        warmup: u64,
+        #[arg(long, default_value_t = 1000)]
+        updates: u64,
+        /// libtorch threads (0: the default, one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Accepted for symmetry with the other benches; output is always JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Train {
+            args,
+            out,
+            resume,
+            json,
+        } => {
+            let (cfg, out) = match &resume {
+                Some(dir) => {
+                    let mut cfg = TrainConfig::load(&dir.join("config.toml"))?;
+                    if let Some(steps) = args.steps {
+                        cfg.steps = steps;
+                    }
+                    (cfg, dir.clone())
+                }
+                None => (TrainConfig::resolve(&args)?, out),
+            };
+            let opts = train::RunOptions {
+                out: out.clone(),
+                resume: resume.is_some(),
+                progress: !json,
+            };
+            let summary = train::run(&cfg, &opts)?;
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                eprintln!(
+                    "done: {} episodes, {} steps, {} updates in {:.1}s ({:.0} steps/s); last-10 mean return {:.1}; outputs in {}",
+                    summary.episodes,
+                    summary.env_steps,
+                    summary.updates,
+                    summary.wall_s,
+                    summary.steps_per_sec,
+                    summary.last10_mean_return,
+                    out.display()
+                );
+            }
+        }
+        Command::Eval {
+            env,
+            checkpoint,
+            random,
+            zero,
+            episodes,
+            seed,
+            deterministic,
+            device,
+            json,
+        } => {
+            if episodes == 0 {
+                bail!("--episodes must be positive");
+            }
+            let device = parse_device(&device).map_err(anyhow::Error::msg)?;
+            let env = selftransfer_envs::make(&env)?;
+            let actor = match &checkpoint {
+                Some(path) => Some(load_actor(path, device)?),
+                None => None,
+            };
+            if let Some(a) = &actor {
+                let spec = env.spec();
+                if a.config.obs_dim != spec.obs_dim() || a.config.act_dim != spec.act_dim() {
+                    bail!(
+                        "the policy has obs/act dims {}/{} but {} has {}/{}",
+                        a.config.obs_dim,
+                        a.config.act_dim,
+                        spec.name,
+                        spec.obs_dim(),
+                        spec.act_dim()
+                    );
+                }
+            }
+            let choice = match (random, zero, deterministic) {
+                (true, _, _) => ActionChoice::Random,
+                (_, true, _) => ActionChoice::Zero,
+                (_, _, true) => ActionChoice::Deterministic,
+                _ => ActionChoice::Stochastic,
+            };
+            let summary = evaluate(env, actor.as_ref(), choice, episodes, seed);
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!(
+                    "{episodes} episodes: return {:.2} +- {:.2}, length {:.1}",
+                    summary.mean_return, summary.std_return, summary.mean_length
+                );
+            }
+        }
+        Command::Env { command } => match command {
+            EnvCommand::List => {
+                for name in selftransfer_envs::names() {
+                    println!("{name}");
+                }
+            }
+            EnvCommand::Info { name } => {
+                let env = selftransfer_envs::make(&name)?;
+                println!("{}", serde_json::to_string_pretty(env.spec())?);
+            }
+        },
+        Command::Bench { command } => match command {
+            BenchCommand::Sac {
+                obs_dim,
+                act_dim,
+                batch_size,
+                warmup,
+                updates,
+                threads,
+                json: _,
+            } => {
+                if threads > 0 {
+                    tch::set_num_threads(threads as i32);
+                }
+                let result = bench::sac(&bench::SacBench {
+                    obs_dim,
+                    act_dim,
+                    batch_size,
+                    warmup,
+                    updates,
+                })?;
+                println!("{result}");
+            }
+        },
+    }
+    Ok(())
+}
+
+/// An actor from a snapshot file or from a run folder's latest checkpoint.
+fn load_actor(path: &Path, device: tch::Device) -> Result<GaussianActor> {
+    let file = if path.is_dir() {
+        let root = if path.join("checkpoints").is_dir() {
+            path.join("checkpoints")
+        } else {
+            path.to_owned()
+        };
+        match selftransfer_learner::checkpoint::latest(&root) {
+            Some(dir) => dir.join("actor.st"),
+            None if path.join("actor.st").is_file() => path.join("actor.st"),
+            None => bail!("{} holds no checkpoint", path.display()),
+        }
+    } else {
+        path.to_owned()
+    };
+    let (actor, _) = GaussianActor::load_snapshot(&file, device)
+        .with_context(|| format!("loading the policy from {}", path.display()))?;
+    Ok(actor)
+}

@@ -1,0 +1,144 @@
+//! Twin Q critics `Q_1, Q_2` fused into one batched network: each layer's weights are stacked
+//! as `[2, in, out]` and applied with one `baddbmm`, so both critics cost one call per layer.
+
+use tch::{Device, Kind, Tensor, nn};
+
+pub struct TwinCritic {
+    pub vs: nn::VarStore,
+    /// Per layer: weights `[2, in, out]` and biases `[2, 1, out]`.
+    layers: Vec<(Tensor, Tensor)>,
+}
+
+impl TwinCritic {
+    /// Both critics initialised as PyTorch initialises `nn.Linear` (uniform in +-1/sqrt(in)).
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let mut widths = vec![(obs_dim + act_dim) as i64];
+        widths.extend(hidden.iter().map(|&h| h as i64));
+        widths.push(1);
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                let bound = 1.0 / (w[0] as f64).sqrt();
+                let init = nn::Init::Uniform {
+                    lo: -bound,
+                    up: bound,
+                };
+                let layer = &root / format!("fc{i}");
+                let weight = layer.var("weight", &[2, w[0], w[1]], init);
+                let bias = layer.var("bias", &[2, 1, w[1]], init);
+                (weight, bias)
+            })
+            .collect();
+        Self { vs, layers }
+    }
+
+    /// `[Q_1(s, a), Q_2(s, a)]` as a `[2, B]` tensor.
+    pub fn forward(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        self.forward_with(obs, act, false)
+    }
+
+    /// The same values with the critics' weights cut out of the graph: gradients flow to `act`
+    /// (hence to the actor) but none are computed for the critics' weights.
+    pub fn forward_frozen(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        self.forward_with(obs, act, true)
+    }
+
+    fn forward_with(&self, obs: &Tensor, act: &Tensor, frozen: bool) -> Tensor {
+        let x = Tensor::cat(&[obs, act], 1);
+        let batch = x.size()[0];
+        let mut h = x.unsqueeze(0).expand([2, batch, -1], false);
+        let last = self.layers.len() - 1;
+        for (i, (w, b)) in self.layers.iter().enumerate() {
+            h = if frozen {
+                b.detach().baddbmm(&h, &w.detach(), 1, 1)
+            } else {
+                b.baddbmm(&h, w, 1, 1)
+            };
+            if i < last {
+                h = h.relu();
+            }
+        }
+        h.squeeze_dim(-1)
+    }
+
+    /// `target <- (1 - tau) target + tau self`, in place.
+    pub fn polyak_into(&self, target: &mut TwinCritic, tau: f64) {
+        tch::no_grad(|| {
+            for ((tw, tb), (w, b)) in target.layers.iter_mut().zip(&self.layers) {
+                let _ = tw.lerp_(w, tau);
+                let _ = tb.lerp_(b, tau);
+            }
+        });
+    }
+
+    pub fn parameters(&self) -> Vec<Tensor> {
+        self.layers
+            .iter()
+            .flat_map(|(w, b)| [w.shallow_clone(), b.shallow_clone()])
+            .collect()
+    }
+
+    pub fn kind(&self) -> Kind {
+        self.layers[0].0.kind()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fused_critics_equal_two_separate_mlps() {
+        tch::manual_seed(0);
+        let critic = TwinCritic::new(3, 2, &[8, 8], Device::Cpu);
+        let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
+        let act = Tensor::randn([5, 2], (Kind::Float, Device::Cpu));
+        let q = critic.forward(&obs, &act);
+        assert_eq!(q.size(), [2, 5]);
+        let x = Tensor::cat(&[&obs, &act], 1);
+        for k in 0..2 {
+            let mut h = x.shallow_clone();
+            for (i, (w, b)) in critic.layers.iter().enumerate() {
+                h = h.matmul(&w.get(k)) + b.get(k);
+                if i < 2 {
+                    h = h.relu();
+                }
+            }
+            let diff = (h.squeeze_dim(-1) - q.get(k)).abs().max().double_value(&[]);
+            assert!(diff < 1e-5, "critic {k}: {diff}");
+        }
+    }
+
+    #[test]
+    fn frozen_forward_gives_no_weight_gradients() {
+        let critic = TwinCritic::new(3, 1, &[4], Device::Cpu);
+        let obs = Tensor::ones([2, 3], (Kind::Float, Device::Cpu));
+        let act = Tensor::ones([2, 1], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        critic
+            .forward_frozen(&obs, &act)
+            .sum(Kind::Float)
+            .backward();
+        assert!(act.grad().defined());
+        assert!(critic.parameters().iter().all(|p| !p.grad().defined()));
+    }
+
+    #[test]
+    fn polyak_moves_target_by_tau() {
+        let critic = TwinCritic::new(1, 1, &[2], Device::Cpu);
+        let mut target = TwinCritic::new(1, 1, &[2], Device::Cpu);
+        let before: Vec<Tensor> = target.parameters().iter().map(|t| t.copy()).collect();
+        critic.polyak_into(&mut target, 0.25);
+        for ((t, b), s) in target
+            .parameters()
+            .iter()
+            .zip(before)
+            .zip(critic.parameters())
+        {
+            let want = &b * 0.75 + &s * 0.25;
+            assert!((t - want).abs().max().double_value(&[]) < 1e-6);
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! The central learner: Soft Actor-Critic (Haarnoja et al. 2018, arXiv 1812.05905), its replay
+//! buffer, the rate at which it updates per inserted transition, and checkpoints.
+//!
+//! It never steps environments: transitions come in through [`Learner::insert`], from the
+//! embedded training loop or from rollout workers over gRPC.
+
+mod adam;
+pub mod checkpoint;
+mod config;
+mod critic;
+mod learner;
+mod replay;
+mod sac;
+
+pub use adam::Adam;
+pub use config::{Preset, SacConfig};
+pub use critic::TwinCritic;
+pub use learner::{Counters, Learner};
+pub use replay::{Batch, ReplayBuffer, Transition};
+pub use sac::{Sac, UpdateStats};
