@@ -10,6 +10,7 @@ use selftransfer_policy::ActionScale;
 use tch::Device;
 
 pub struct SacBench {
+    pub precision: selftransfer_policy::Precision,
     pub obs_dim: usize,
     pub act_dim: usize,
     pub batch_size: usize,
@@ -68,5 +69,6 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "batch_size": b.batch_size,
         "hidden": [256, 256],
         "threads": tch::get_num_threads(),
+        "precision": b.precision,
     }))
 }

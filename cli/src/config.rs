@@ -106,6 +106,9 @@ pub struct SacArgs {
     /// Entropy target (default -|A|).
     #[arg(long, help_heading = "SAC")]
     pub target_entropy: Option<f64>,
+    /// Arithmetic of the hidden-to-hidden layers in updates: f32 or bf16 (mixed precision).
+    #[arg(long, help_heading = "SAC")]
+    pub precision: Option<selftransfer_policy::Precision>,
     /// Hidden widths, e.g. 256,256.
     #[arg(long, value_delimiter = ',', help_heading = "SAC")]
     pub hidden: Option<Vec<usize>>,
@@ -128,7 +131,7 @@ impl SacArgs {
             update_after,
             updates_per_step
         );
-        set!(actor_lr, critic_lr, alpha_lr, init_alpha, hidden);
+        set!(actor_lr, critic_lr, alpha_lr, init_alpha, hidden, precision);
         if let Some(v) = self.target_entropy {
             c.target_entropy = Some(v);
         }

@@ -106,13 +106,28 @@ enum BenchCommand {
         /// libtorch threads (0: the default, one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// f32 or bf16 hidden layers.
+        #[arg(long, default_value = "f32")]
+        precision: selftransfer_policy::Precision,
         /// Accepted for symmetry with the other benches; output is always JSON.
         #[arg(long)]
         json: bool,
     },
 }
 
+/// libtorch allocates and frees activation buffers of a few hundred KB on every op. glibc's
+/// default serves those with mmap/munmap (or trims them back to the OS), so every update pays
+/// page faults; measured here, fixing both thresholds makes a SAC update about 1.3x faster.
+fn tune_malloc() {
+    // SAFETY: mallopt only sets allocator parameters; called before any other thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
 fn main() {
+    tune_malloc();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -232,6 +247,7 @@ fn run(cli: Cli) -> Result<()> {
                 warmup,
                 updates,
                 threads,
+                precision,
                 json: _,
             } => {
                 if threads > 0 {
@@ -243,6 +259,7 @@ fn run(cli: Cli) -> Result<()> {
                     batch_size,
                     warmup,
                     updates,
+                    precision,
                 })?;
                 println!("{result}");
             }

@@ -1,3 +1,4 @@
+use selftransfer_policy::Precision;
 use serde::{Deserialize, Serialize};
 
 /// Named hyperparameter sets.
@@ -53,6 +54,9 @@ pub struct SacConfig {
     pub hidden: Vec<usize>,
     /// Adam's epsilon (PyTorch's default 1e-8).
     pub adam_eps: f64,
+    /// Arithmetic of the hidden-to-hidden layers in updates: `f32` or `bf16` (mixed precision,
+    /// f32 master weights; fast on CPUs with AMX). Acting always runs in f32.
+    pub precision: Precision,
 }
 
 impl Default for SacConfig {
@@ -78,6 +82,7 @@ impl SacConfig {
             target_entropy: None,
             hidden: vec![256, 256],
             adam_eps: 1e-8,
+            precision: Precision::F32,
         };
         match preset {
             Preset::Sb3 => sb3,

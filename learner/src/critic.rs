@@ -1,12 +1,14 @@
 //! Twin Q critics `Q_1, Q_2` fused into one batched network: each layer's weights are stacked
 //! as `[2, in, out]` and applied with one `baddbmm`, so both critics cost one call per layer.
 
+use selftransfer_policy::{FlatParams, Precision, cast_layers};
 use tch::{Device, Kind, Tensor, nn};
 
 pub struct TwinCritic {
     pub vs: nn::VarStore,
     /// Per layer: weights `[2, in, out]` and biases `[2, 1, out]`.
     layers: Vec<(Tensor, Tensor)>,
+    pub params: FlatParams,
 }
 
 impl TwinCritic {
@@ -17,7 +19,7 @@ impl TwinCritic {
         let mut widths = vec![(obs_dim + act_dim) as i64];
         widths.extend(hidden.iter().map(|&h| h as i64));
         widths.push(1);
-        let layers = widths
+        let layers: Vec<(Tensor, Tensor)> = widths
             .windows(2)
             .enumerate()
             .map(|(i, w)| {
@@ -27,62 +29,69 @@ impl TwinCritic {
                     up: bound,
                 };
                 let layer = &root / format!("fc{i}");
-                let weight = layer.var("weight", &[2, w[0], w[1]], init);
-                let bias = layer.var("bias", &[2, 1, w[1]], init);
-                (weight, bias)
+                (
+                    layer.var("weight", &[2, w[0], w[1]], init),
+                    layer.var("bias", &[2, 1, w[1]], init),
+                )
             })
             .collect();
-        Self { vs, layers }
+        let params = FlatParams::adopt(
+            layers
+                .iter()
+                .flat_map(|(w, b)| [w.shallow_clone(), b.shallow_clone()])
+                .collect(),
+        );
+        Self { vs, layers, params }
     }
 
     /// `[Q_1(s, a), Q_2(s, a)]` as a `[2, B]` tensor.
     pub fn forward(&self, obs: &Tensor, act: &Tensor) -> Tensor {
-        self.forward_with(obs, act, false)
+        Self::forward_layers(&self.layers, obs, act)
     }
 
-    /// The same values with the critics' weights cut out of the graph: gradients flow to `act`
-    /// (hence to the actor) but none are computed for the critics' weights.
-    pub fn forward_frozen(&self, obs: &Tensor, act: &Tensor) -> Tensor {
-        self.forward_with(obs, act, true)
+    /// The weights in `precision` (cast once per update and shared by the forward passes).
+    pub fn layers_as(&self, precision: Precision) -> Vec<(Tensor, Tensor)> {
+        cast_layers(&self.layers, precision)
     }
 
-    fn forward_with(&self, obs: &Tensor, act: &Tensor, frozen: bool) -> Tensor {
-        let x = Tensor::cat(&[obs, act], 1);
+    /// Weights cut out of the graph: a forward with these sends gradients to the action
+    /// (hence to the actor) but computes none for the critics' weights.
+    pub fn frozen(layers: &[(Tensor, Tensor)]) -> Vec<(Tensor, Tensor)> {
+        layers
+            .iter()
+            .map(|(w, b)| (w.detach(), b.detach()))
+            .collect()
+    }
+
+    /// The forward pass with given weights; the result is f32 `[2, B]`.
+    pub fn forward_layers(layers: &[(Tensor, Tensor)], obs: &Tensor, act: &Tensor) -> Tensor {
+        let kind = layers[0].0.kind();
+        let x = Tensor::cat(&[obs, act], 1).to_kind(kind);
         let batch = x.size()[0];
         let mut h = x.unsqueeze(0).expand([2, batch, -1], false);
-        let last = self.layers.len() - 1;
-        for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = if frozen {
-                b.detach().baddbmm(&h, &w.detach(), 1, 1)
-            } else {
-                b.baddbmm(&h, w, 1, 1)
-            };
+        let last = layers.len() - 1;
+        for (i, (w, b)) in layers.iter().enumerate() {
+            h = b.baddbmm(&h, w, 1, 1);
             if i < last {
                 h = h.relu();
             }
         }
-        h.squeeze_dim(-1)
+        h.squeeze_dim(-1).to_kind(Kind::Float)
     }
 
-    /// `target <- (1 - tau) target + tau self`, in place.
+    /// `target <- (1 - tau) target + tau self`, in place, over the flat buffers.
     pub fn polyak_into(&self, target: &mut TwinCritic, tau: f64) {
         tch::no_grad(|| {
-            for ((tw, tb), (w, b)) in target.layers.iter_mut().zip(&self.layers) {
-                let _ = tw.lerp_(w, tau);
-                let _ = tb.lerp_(b, tau);
-            }
+            let _ = target.params.flat.lerp_(&self.params.flat, tau);
         });
     }
 
     pub fn parameters(&self) -> Vec<Tensor> {
-        self.layers
+        self.params
+            .params
             .iter()
-            .flat_map(|(w, b)| [w.shallow_clone(), b.shallow_clone()])
+            .map(Tensor::shallow_clone)
             .collect()
-    }
-
-    pub fn kind(&self) -> Kind {
-        self.layers[0].0.kind()
     }
 }
 
@@ -110,6 +119,8 @@ mod tests {
             let diff = (h.squeeze_dim(-1) - q.get(k)).abs().max().double_value(&[]);
             assert!(diff < 1e-5, "critic {k}: {diff}");
         }
+        let q16 = TwinCritic::forward_layers(&critic.layers_as(Precision::Bf16), &obs, &act);
+        assert!((q16 - &q).abs().max().double_value(&[]) < 0.05);
     }
 
     #[test]
@@ -117,8 +128,7 @@ mod tests {
         let critic = TwinCritic::new(3, 1, &[4], Device::Cpu);
         let obs = Tensor::ones([2, 3], (Kind::Float, Device::Cpu));
         let act = Tensor::ones([2, 1], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        critic
-            .forward_frozen(&obs, &act)
+        TwinCritic::forward_layers(&TwinCritic::frozen(&critic.layers), &obs, &act)
             .sum(Kind::Float)
             .backward();
         assert!(act.grad().defined());

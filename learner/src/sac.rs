@@ -17,9 +17,10 @@
 use rand::Rng;
 use rand_distr::StandardNormal;
 use selftransfer_policy::distribution::{log_prob_from_pre_tanh, rsample};
-use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_seed};
+use selftransfer_policy::{ActionScale, ActorConfig, FlatParams, GaussianActor, with_torch_seed};
 use tch::{Device, Kind, Tensor};
 
+use crate::adam::ScalarAdam;
 use crate::{Adam, Batch, SacConfig, TwinCritic};
 
 /// Scalars of one update (read back only when asked for: each costs a synchronisation).
@@ -39,10 +40,11 @@ pub struct Sac {
     pub actor: GaussianActor,
     pub critic: TwinCritic,
     pub critic_target: TwinCritic,
-    pub log_alpha: Tensor,
-    actor_opt: Adam,
-    critic_opt: Adam,
-    alpha_opt: Adam,
+    /// log of the entropy temperature alpha (a scalar: its gradient is -E[log pi + H_target]).
+    pub log_alpha: f64,
+    pub(crate) actor_opt: Adam,
+    pub(crate) critic_opt: Adam,
+    alpha_opt: ScalarAdam,
     target_entropy: f64,
     /// Staging for the reparameterisation noise of one update.
     noise: Vec<f32>,
@@ -60,42 +62,36 @@ impl Sac {
         let act_dim = action_scale.dim();
         let mut actor_config = ActorConfig::new(obs_dim, act_dim, action_scale);
         actor_config.hidden = config.hidden.clone();
-        let (actor, critic, mut critic_target) = with_torch_seed(seed, || {
+        let (actor, critic, critic_target) = with_torch_seed(seed, || {
             (
                 GaussianActor::new(actor_config, device),
                 TwinCritic::new(obs_dim, act_dim, &config.hidden, device),
                 TwinCritic::new(obs_dim, act_dim, &config.hidden, device),
             )
         });
-        critic_target.vs.copy(&critic.vs).expect("same shapes");
-        critic_target.vs.freeze();
-        let log_alpha = Tensor::from_slice(&[config.init_alpha.ln() as f32])
-            .to_device(device)
-            .set_requires_grad(true);
+        tch::no_grad(|| {
+            critic_target
+                .params
+                .flat
+                .shallow_clone()
+                .copy_(&critic.params.flat)
+        });
         Self {
-            actor_opt: Adam::new(
-                actor.vs.trainable_variables(),
-                config.actor_lr,
-                config.adam_eps,
-            ),
-            critic_opt: Adam::new(critic.parameters(), config.critic_lr, config.adam_eps),
-            alpha_opt: Adam::new(
-                vec![log_alpha.shallow_clone()],
-                config.alpha_lr,
-                config.adam_eps,
-            ),
+            actor_opt: Adam::new(&actor.params.flat, config.actor_lr, config.adam_eps),
+            critic_opt: Adam::new(&critic.params.flat, config.critic_lr, config.adam_eps),
+            alpha_opt: ScalarAdam::default(),
+            log_alpha: config.init_alpha.ln(),
             target_entropy: config.target_entropy(act_dim),
             noise: Vec::new(),
             config,
             actor,
             critic,
             critic_target,
-            log_alpha,
         }
     }
 
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.double_value(&[0]).exp()
+        self.log_alpha.exp()
     }
 
     fn draw_noise(&mut self, rows: i64, rng: &mut impl Rng) -> (Tensor, Tensor) {
@@ -118,71 +114,95 @@ impl Sac {
     ) -> Option<UpdateStats> {
         let rows = batch.reward.size()[0];
         let (eps_now, eps_next) = self.draw_noise(rows, rng);
-        let alpha = self.log_alpha.detach().exp();
-        let gamma = self.config.gamma;
+        let alpha = self.alpha();
+        let (gamma, precision) = (self.config.gamma, self.config.precision);
+
+        // Weights in the update's precision, cast once and shared by the passes below.
+        let actor_w = self.actor.layers_as(precision);
+        let critic_w = self.critic.layers_as(precision);
 
         // a~ ~ pi(.|s), reparameterised.
-        let (mean, log_std) = self.actor.forward(&batch.obs);
+        let (mean, log_std) = self.actor.forward_layers(&actor_w, &batch.obs);
         let (a_pi, u_pi) = rsample(&mean, &log_std, &eps_now);
         let log_pi = log_prob_from_pre_tanh(&mean, &log_std, &u_pi);
 
         // y = r + gamma (1 - d) (min_k Q'_k(s', a') - alpha log pi(a'|s')).
         let y: Tensor = tch::no_grad(|| {
-            let (mean_next, log_std_next) = self.actor.forward(&batch.next_obs);
+            let (mean_next, log_std_next) = self.actor.forward_layers(&actor_w, &batch.next_obs);
             let (a_next, u_next) = rsample(&mean_next, &log_std_next, &eps_next);
             let log_pi_next = log_prob_from_pre_tanh(&mean_next, &log_std_next, &u_next);
-            let q_next = self
-                .critic_target
-                .forward(&batch.next_obs, &a_next)
-                .amin(0, false);
-            let soft_value = q_next - &alpha * log_pi_next;
-            &batch.reward + (1.0 - &batch.terminated) * soft_value * gamma
+            let target_w = self.critic_target.layers_as(precision);
+            let q_next =
+                TwinCritic::forward_layers(&target_w, &batch.next_obs, &a_next).amin(0, false);
+            &batch.reward + (1.0 - &batch.terminated) * (q_next - log_pi_next * alpha) * gamma
         });
 
         // sum_k 0.5 mean((Q_k - y)^2) is the mean over both critics' squared errors.
-        let q = self.critic.forward(&batch.obs, &batch.action);
+        let q = TwinCritic::forward_layers(&critic_w, &batch.obs, &batch.action);
         let critic_loss = (&q - y.unsqueeze(0)).square().mean(Kind::Float);
-        let q_pi = self.critic.forward_frozen(&batch.obs, &a_pi).amin(0, false);
-        let actor_loss = (&alpha * &log_pi - q_pi).mean(Kind::Float);
-        let alpha_loss =
-            -(&self.log_alpha * (log_pi.detach() + self.target_entropy)).mean(Kind::Float);
+        let q_pi = TwinCritic::forward_layers(&TwinCritic::frozen(&critic_w), &batch.obs, &a_pi)
+            .amin(0, false);
+        let actor_loss = (&log_pi * alpha - q_pi).mean(Kind::Float);
 
-        self.critic_opt.zero_grad();
-        self.actor_opt.zero_grad();
-        self.alpha_opt.zero_grad();
-        (&critic_loss + &actor_loss + &alpha_loss).backward();
-        self.critic_opt.step();
-        self.actor_opt.step();
-        self.alpha_opt.step();
+        let n_actor = self.actor.params.params.len();
+        let inputs: Vec<&Tensor> = self
+            .actor
+            .params
+            .params
+            .iter()
+            .chain(&self.critic.params.params)
+            .collect();
+        let grads = Tensor::run_backward(&[&critic_loss + &actor_loss], &inputs, false, false);
+        let (actor_grads, critic_grads) = grads.split_at(n_actor);
+        self.actor_opt.step(
+            &mut self.actor.params.flat,
+            &FlatParams::flatten_grads(actor_grads),
+        );
+        self.critic_opt.step(
+            &mut self.critic.params.flat,
+            &FlatParams::flatten_grads(critic_grads),
+        );
+
+        // L_alpha = -log_alpha E[log pi + H_target], so dL/dlog_alpha = -E[log pi + H_target].
+        let mean_log_pi = log_pi.mean(Kind::Float).double_value(&[]);
+        let alpha_grad = -(mean_log_pi + self.target_entropy);
+        let old_log_alpha = self.log_alpha;
+        self.log_alpha = self.alpha_opt.step(
+            self.log_alpha,
+            alpha_grad,
+            self.config.alpha_lr,
+            self.config.adam_eps,
+        );
         self.critic
             .polyak_into(&mut self.critic_target, self.config.tau);
 
         want_stats.then(|| UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             actor_loss: actor_loss.double_value(&[]),
-            alpha_loss: alpha_loss.double_value(&[]),
-            alpha: alpha.double_value(&[0]),
-            entropy: -log_pi.mean(Kind::Float).double_value(&[]),
+            alpha_loss: old_log_alpha * alpha_grad,
+            alpha,
+            entropy: -mean_log_pi,
             q_mean: q.mean(Kind::Float).double_value(&[]),
         })
     }
 
     /// Every tensor of the agent (networks, temperature, optimiser moments) by name.
     pub fn named_tensors(&self) -> Vec<(String, Tensor)> {
-        let mut out = Vec::new();
-        for (prefix, vs) in [
-            ("actor", &self.actor.vs),
-            ("critic", &self.critic.vs),
-            ("critic_target", &self.critic_target.vs),
-        ] {
-            for (name, t) in vs.variables() {
-                out.push((format!("{prefix}.{name}"), t));
-            }
-        }
-        out.push(("log_alpha".into(), self.log_alpha.detach()));
+        let a = &self.alpha_opt;
+        let mut out = vec![
+            ("actor".to_owned(), self.actor.params.flat.shallow_clone()),
+            ("critic".to_owned(), self.critic.params.flat.shallow_clone()),
+            (
+                "critic_target".to_owned(),
+                self.critic_target.params.flat.shallow_clone(),
+            ),
+            (
+                "log_alpha".to_owned(),
+                Tensor::from_slice(&[self.log_alpha, a.m, a.v, a.step as f64]),
+            ),
+        ];
         out.extend(self.actor_opt.state("actor_opt"));
         out.extend(self.critic_opt.state("critic_opt"));
-        out.extend(self.alpha_opt.state("alpha_opt"));
         out
     }
 
@@ -191,27 +211,32 @@ impl Sac {
         &mut self,
         named: &std::collections::HashMap<String, Tensor>,
     ) -> Result<(), String> {
+        let get = |k: &str| named.get(k).ok_or_else(|| format!("checkpoint lacks {k}"));
         tch::no_grad(|| {
-            for (prefix, vs) in [
-                ("actor", &self.actor.vs),
-                ("critic", &self.critic.vs),
-                ("critic_target", &self.critic_target.vs),
+            for (key, flat) in [
+                ("actor", &self.actor.params.flat),
+                ("critic", &self.critic.params.flat),
+                ("critic_target", &self.critic_target.params.flat),
             ] {
-                for (name, mut t) in vs.variables() {
-                    let key = format!("{prefix}.{name}");
-                    let src = named
-                        .get(&key)
-                        .ok_or_else(|| format!("checkpoint lacks {key}"))?;
-                    t.f_copy_(src).map_err(|e| format!("{key}: {e}"))?;
-                }
+                flat.shallow_clone()
+                    .f_copy_(get(key)?)
+                    .map_err(|e| format!("{key}: {e}"))?;
             }
-            let src = named.get("log_alpha").ok_or("checkpoint lacks log_alpha")?;
-            self.log_alpha.f_copy_(src).map_err(|e| e.to_string())?;
             Ok::<(), String>(())
         })?;
+        let alpha: Vec<f64> =
+            Vec::try_from(get("log_alpha")?).map_err(|e: tch::TchError| e.to_string())?;
+        let [log_alpha, m, v, step] = alpha[..] else {
+            return Err("log_alpha state has the wrong length".into());
+        };
+        self.log_alpha = log_alpha;
+        self.alpha_opt = ScalarAdam {
+            step: step as i64,
+            m,
+            v,
+        };
         self.actor_opt.load_state("actor_opt", named)?;
-        self.critic_opt.load_state("critic_opt", named)?;
-        self.alpha_opt.load_state("alpha_opt", named)
+        self.critic_opt.load_state("critic_opt", named)
     }
 }
 

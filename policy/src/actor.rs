@@ -1,7 +1,7 @@
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor, nn, nn::Module};
+use tch::{Device, Kind, Tensor, nn};
 
-use crate::ActionScale;
+use crate::{ActionScale, FlatParams};
 
 /// SB3 and the SAC paper clamp the log standard deviation to this range.
 pub const LOG_STD_MIN: f64 = -20.0;
@@ -34,44 +34,104 @@ impl ActorConfig {
     }
 }
 
-/// The tanh-squashed diagonal-Gaussian actor `pi(a|s)`: an MLP trunk, then linear heads for the
-/// pre-tanh mean and log standard deviation.
+/// Arithmetic of the networks in SAC updates. `Bf16` runs every layer in bfloat16 (AMX /
+/// AVX512-BF16 on recent Xeons) from bf16 copies of the f32 master weights, which receive the
+/// gradients ("mixed precision"); losses, log-probabilities and the optimiser stay f32.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    Bf16,
+}
+
+impl Precision {
+    pub fn kind(self) -> Kind {
+        match self {
+            Self::F32 => Kind::Float,
+            Self::Bf16 => Kind::BFloat16,
+        }
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f32" | "fp32" => Ok(Self::F32),
+            "bf16" => Ok(Self::Bf16),
+            _ => Err(format!("unknown precision {s:?}: expected f32 or bf16")),
+        }
+    }
+}
+
+/// Layer weights `(weight, bias)` in one precision; casting is differentiable, so gradients
+/// of a bf16 forward reach the f32 master weights.
+pub fn cast_layers(layers: &[(Tensor, Tensor)], precision: Precision) -> Vec<(Tensor, Tensor)> {
+    let k = precision.kind();
+    layers
+        .iter()
+        .map(|(w, b)| {
+            if w.kind() == k {
+                (w.shallow_clone(), b.shallow_clone())
+            } else {
+                (w.to_kind(k), b.to_kind(k))
+            }
+        })
+        .collect()
+}
+
+/// PyTorch's `nn.Linear` initialisation: weights and biases uniform in +-1/sqrt(fan_in).
+pub(crate) fn linear_vars(path: nn::Path, fan_in: i64, fan_out: i64) -> (Tensor, Tensor) {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    let init = nn::Init::Uniform {
+        lo: -bound,
+        up: bound,
+    };
+    (
+        path.var("weight", &[fan_out, fan_in], init),
+        path.var("bias", &[fan_out], init),
+    )
+}
+
+/// The tanh-squashed diagonal-Gaussian actor `pi(a|s)`: an MLP trunk, then one linear head
+/// whose outputs are the pre-tanh mean and log standard deviation.
 pub struct GaussianActor {
     pub config: ActorConfig,
     pub vs: nn::VarStore,
-    trunk: nn::Sequential,
-    mean_head: nn::Linear,
-    log_std_head: nn::Linear,
+    /// Trunk layers `(weight [out, in], bias [out])`, then the head.
+    layers: Vec<(Tensor, Tensor)>,
+    pub params: FlatParams,
 }
 
 impl GaussianActor {
-    /// A freshly initialised actor (PyTorch's default Linear initialisation); seed libtorch
-    /// first, e.g. with [`crate::with_torch_seed`], for reproducible weights.
+    /// A freshly initialised actor; seed libtorch first, e.g. with [`crate::with_torch_seed`],
+    /// for reproducible weights.
     pub fn new(config: ActorConfig, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
-        let mut trunk = nn::seq();
+        let mut layers = Vec::new();
         let mut width = config.obs_dim as i64;
         for (i, &h) in config.hidden.iter().enumerate() {
-            trunk = trunk
-                .add(nn::linear(
-                    &root / format!("fc{i}"),
-                    width,
-                    h as i64,
-                    Default::default(),
-                ))
-                .add_fn(|x| x.relu());
+            layers.push(linear_vars(&root / format!("fc{i}"), width, h as i64));
             width = h as i64;
         }
-        let act = config.act_dim as i64;
-        let mean_head = nn::linear(&root / "mean", width, act, Default::default());
-        let log_std_head = nn::linear(&root / "log_std", width, act, Default::default());
+        layers.push(linear_vars(
+            &root / "head",
+            width,
+            2 * config.act_dim as i64,
+        ));
+        let params = FlatParams::adopt(
+            layers
+                .iter()
+                .flat_map(|(w, b)| [w.shallow_clone(), b.shallow_clone()])
+                .collect(),
+        );
         Self {
             config,
             vs,
-            trunk,
-            mean_head,
-            log_std_head,
+            layers,
+            params,
         }
     }
 
@@ -79,15 +139,30 @@ impl GaussianActor {
         self.vs.device()
     }
 
-    /// Pre-tanh `(mean, log_std)` for a batch of observations `[B, obs_dim]`.
+    /// Pre-tanh `(mean, log_std)` for a batch of observations `[B, obs_dim]`, in f32.
     pub fn forward(&self, obs: &Tensor) -> (Tensor, Tensor) {
-        let h = self.trunk.forward(obs);
-        let mean = self.mean_head.forward(&h);
-        let log_std = self
-            .log_std_head
-            .forward(&h)
-            .clamp(LOG_STD_MIN, LOG_STD_MAX);
-        (mean, log_std)
+        self.forward_layers(&self.layers, obs)
+    }
+
+    /// The weights in `precision`, to pass to [`GaussianActor::forward_layers`] (cast once per
+    /// update, used for s and s').
+    pub fn layers_as(&self, precision: Precision) -> Vec<(Tensor, Tensor)> {
+        cast_layers(&self.layers, precision)
+    }
+
+    /// The forward pass with given weights (e.g. bf16 copies); `(mean, log_std)` are f32.
+    pub fn forward_layers(&self, layers: &[(Tensor, Tensor)], obs: &Tensor) -> (Tensor, Tensor) {
+        let (head, trunk) = layers.split_last().expect("at least a head");
+        let mut h = obs.to_kind(head.0.kind());
+        for (w, b) in trunk {
+            h = h.linear(w, Some(b)).relu();
+        }
+        let out = h.linear(&head.0, Some(&head.1)).to_kind(Kind::Float);
+        let parts = out.chunk(2, -1);
+        (
+            parts[0].shallow_clone(),
+            parts[1].clamp(LOG_STD_MIN, LOG_STD_MAX),
+        )
     }
 
     /// Writes `(mean, log_std)` for `obs` (a row-major batch of observations) without
@@ -106,7 +181,7 @@ impl GaussianActor {
 
     /// Copies every weight of `other` (same shape) into this actor.
     pub fn copy_from(&mut self, other: &GaussianActor) -> Result<(), tch::TchError> {
-        self.vs.copy(&other.vs)
+        tch::no_grad(|| self.params.flat.f_copy_(&other.params.flat))
     }
 
     /// A deep copy with its own weights (e.g. to freeze the actor into an advisor).
@@ -144,6 +219,21 @@ mod tests {
     }
 
     #[test]
+    fn bf16_forward_stays_close_to_f32() {
+        let actor = with_torch_seed(1, || GaussianActor::new(config(), Device::Cpu));
+        let obs = Tensor::from_slice(&[0.3f32, -0.2, 0.9]).view([1, 3]);
+        let (m32, l32) = actor.forward(&obs);
+        let (m16, l16) = actor.forward_layers(&actor.layers_as(Precision::Bf16), &obs);
+        assert_eq!(m16.kind(), Kind::Float);
+        let diff = (m32 - m16)
+            .abs()
+            .max()
+            .double_value(&[])
+            .max((l32 - l16).abs().max().double_value(&[]));
+        assert!(diff < 0.02, "bf16 deviates by {diff}");
+    }
+
+    #[test]
     fn seeded_initialisation_is_reproducible_and_deep_copy_is_independent() {
         let a = with_torch_seed(7, || GaussianActor::new(config(), Device::Cpu));
         let b = with_torch_seed(7, || GaussianActor::new(config(), Device::Cpu));
@@ -155,12 +245,12 @@ mod tests {
 
         let copy = a.deep_copy();
         tch::no_grad(|| {
-            for (_, mut v) in a.vs.variables() {
-                let _ = v.fill_(0.0);
-            }
+            let _ = a.params.flat.shallow_clone().fill_(0.0);
         });
         let (mut mc, mut lc) = ([0.0; 2], [0.0; 2]);
         copy.gaussian_params(&obs, &mut mc, &mut lc);
         assert_eq!((mc, lc), (mb, lb), "the copy must not share storage");
+        a.gaussian_params(&obs, &mut ma, &mut la);
+        assert_eq!(ma, [0.0, 0.0], "VarStore variables live in the flat buffer");
     }
 }

@@ -7,12 +7,15 @@
 mod actor;
 mod device;
 pub mod distribution;
+mod flat;
+pub mod intersection;
 pub mod io;
 mod scale;
 mod snapshot;
 
-pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN};
+pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers};
 pub use device::parse_device;
+pub use flat::FlatParams;
 pub use scale::ActionScale;
 pub use snapshot::{SnapshotError, SnapshotMeta, parse_bundle, read_bundle, write_bundle};
 

@@ -1,0 +1,199 @@
+//! `selftransfer train`, `eval` and `--resume` end to end, on a short Pendulum run.
+
+use std::path::Path;
+
+use selftransfer_e2e::{run, run_ok, stdout_json};
+
+fn metrics(dir: &Path) -> Vec<csv::StringRecord> {
+    let mut r = csv::Reader::from_path(dir.join("metrics.csv")).unwrap();
+    assert_eq!(
+        r.headers().unwrap(),
+        vec!["episode", "step", "return", "length", "wall_s"]
+    );
+    r.records().map(Result::unwrap).collect()
+}
+
+fn train(out: &Path, steps: &str, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "train",
+        "--env",
+        "pendulum",
+        "--preset",
+        "sb3",
+        "--seed",
+        "3",
+        "--steps",
+        steps,
+        "--out",
+        out.to_str().unwrap(),
+        "--checkpoint-every-steps",
+        "400",
+        "--diagnostics-every-updates",
+        "50",
+        "--hidden",
+        "64,64",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    stdout_json(&run_ok(&args))
+}
+
+#[test]
+fn a_run_leaves_every_artifact_and_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let summary = train(&out, "1000", &[]);
+    assert_eq!(summary["env_steps"], 1000);
+    assert_eq!(summary["episodes"], 5);
+    assert_eq!(
+        summary["updates"], 900,
+        "one update per step after the first 100"
+    );
+
+    let cfg: toml::Table =
+        toml::from_str(&std::fs::read_to_string(out.join("config.toml")).unwrap()).unwrap();
+    assert_eq!(cfg["env"].as_str(), Some("pendulum"));
+    assert_eq!(cfg["sac"]["hidden"].as_array().unwrap().len(), 2);
+    assert_eq!(cfg["sac"]["actor_lr"].as_float(), Some(3e-4));
+
+    let rows = metrics(&out);
+    assert_eq!(rows.len(), 5);
+    assert!(rows.iter().all(|r| &r[3] == "200"));
+    let diag = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+    assert!(diag.starts_with("update,step,critic_loss,actor_loss,alpha_loss,alpha,entropy,q_mean"));
+    assert_eq!(diag.lines().count(), 1 + 900 / 50);
+    let tb = std::fs::read_dir(out.join("tb")).unwrap().count();
+    assert_eq!(tb, 1);
+    let png = std::fs::read(out.join("learning_curve.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let ckpts: Vec<_> = std::fs::read_dir(out.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(
+        ckpts.len() <= 3 && ckpts.iter().any(|n| n == "step-0000001000"),
+        "{ckpts:?}"
+    );
+
+    let eval = stdout_json(&run_ok(&[
+        "eval",
+        "--env",
+        "pendulum",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--deterministic",
+        "--json",
+    ]));
+    assert_eq!(eval["episodes"], 2);
+    assert_eq!(eval["mean_length"], 200.0);
+    assert!(eval["mean_return"].as_f64().unwrap() < 0.0);
+    assert!(eval["std_return"].as_f64().unwrap() >= 0.0);
+
+    // A second run into the same folder is refused rather than mixed in.
+    let again = run(&[
+        "train",
+        "--env",
+        "pendulum",
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+}
+
+#[test]
+fn resume_gives_the_counters_of_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, split) = (dir.path().join("whole"), dir.path().join("split"));
+    let a = train(&whole, "1200", &[]);
+    train(&split, "800", &[]);
+    let b = stdout_json(&run_ok(&[
+        "train",
+        "--resume",
+        split.to_str().unwrap(),
+        "--steps",
+        "1200",
+        "--json",
+    ]));
+    for k in ["env_steps", "episodes", "updates"] {
+        assert_eq!(a[k], b[k], "{k}");
+    }
+    let (ra, rb) = (metrics(&whole), metrics(&split));
+    assert_eq!(ra.len(), rb.len());
+    for (x, y) in ra.iter().zip(&rb) {
+        assert_eq!((&x[0], &x[1], &x[3]), (&y[0], &y[1], &y[3]));
+    }
+    // The first episodes, before the interruption, are bit-identical: same seeds, same data.
+    assert_eq!(&ra[0][2], &rb[0][2]);
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nothing-here");
+    let out = run(&[
+        "eval",
+        "--env",
+        "pendulum",
+        "--checkpoint",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("nothing-here"), "{err}");
+
+    let bogus = dir.path().join("bogus.st");
+    std::fs::write(&bogus, b"not a snapshot").unwrap();
+    let out = run(&[
+        "eval",
+        "--env",
+        "pendulum",
+        "--checkpoint",
+        bogus.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad magic"));
+
+    let out = run(&[
+        "train",
+        "--env",
+        "mars",
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown environment"));
+    let out = run(&[
+        "train",
+        "--gamma",
+        "7",
+        "--out",
+        dir.path().join("y").to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("gamma"));
+}
+
+#[test]
+fn env_and_bench_commands_print_machine_readable_output() {
+    let list = String::from_utf8(run_ok(&["env", "list"]).stdout).unwrap();
+    assert!(list.lines().any(|l| l == "pendulum"));
+    let info = stdout_json_all(&run_ok(&["env", "info", "pendulum"]));
+    assert_eq!(info["max_episode_steps"], 200);
+    assert_eq!(info["action_space"]["high"][0], 2.0);
+    let bench = stdout_json(&run_ok(&[
+        "bench",
+        "sac",
+        "--updates",
+        "20",
+        "--warmup",
+        "2",
+        "--json",
+    ]));
+    assert!(bench["updates_per_sec"].as_f64().unwrap() > 0.0);
+}
+
+fn stdout_json_all(out: &std::process::Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout).unwrap()
+}
