@@ -6,5 +6,5 @@
 mod policy;
 mod rollout;
 
-pub use policy::{ActionChoice, ActionSource, choose_action};
+pub use policy::{ActionChoice, ActionSelector, ActionSource, Decision};
 pub use rollout::{EpisodeEnd, EvalSummary, Rollout, StepRecord, episode_seed, evaluate};

@@ -3,7 +3,7 @@ use rand_chacha::ChaCha8Rng;
 use selftransfer_envs::Env;
 use selftransfer_policy::{ActionScale, GaussianActor};
 
-use crate::{ActionChoice, choose_action};
+use crate::{ActionChoice, ActionSelector};
 
 /// The seed of episode `episode` of a run seeded with `run_seed`. Seeding every reset makes a
 /// run resumable at any episode boundary without saving the environment's generator.
@@ -100,7 +100,7 @@ impl Rollout {
         let out = self.env.step(&self.env_action, &mut self.next_obs);
         self.episode_return += out.reward;
         self.episode_length += 1;
-        let episode_end = out.done().then(|| EpisodeEnd {
+        let episode_end = out.done().then_some(EpisodeEnd {
             episode: self.episode,
             episode_return: self.episode_return,
             length: self.episode_length,
@@ -147,11 +147,11 @@ pub fn evaluate(
 ) -> EvalSummary {
     let mut rollout = Rollout::new(env, seed, 0);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut scratch = vec![0.0; 2 * rollout.action.len()];
+    let mut selector = ActionSelector::new(rollout.action.len());
     let (mut returns, mut lengths) = (Vec::new(), Vec::new());
     while returns.len() < episodes {
         let (obs, action) = rollout.obs_and_action_mut();
-        choose_action(choice, actor, obs, &mut rng, &mut scratch, action);
+        selector.select(choice, actor, None, obs, &mut rng, action);
         if let Some(end) = rollout.step(|r| r.episode_end) {
             returns.push(end.episode_return);
             lengths.push(f64::from(end.length));

@@ -72,3 +72,70 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "precision": b.precision,
     }))
 }
+
+/// Microseconds per state of each intersection method, one state at a time on one thread.
+pub fn intersect(candidates: usize, act_dims: &[usize], queries: usize) -> Vec<serde_json::Value> {
+    use selftransfer_policy::intersection::{Method, Params, Scratch, SquashedGaussian, intersect};
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut out = Vec::new();
+    for &d in act_dims {
+        // Learner and advisor that overlap partly, as after a Self-Transfer switch.
+        let lm: Vec<f32> = (0..d).map(|k| 0.1 * k as f32).collect();
+        let am: Vec<f32> = (0..d).map(|k| 0.1 * k as f32 + 0.3).collect();
+        let (ls, als) = (vec![-0.5f32; d], vec![-0.7f32; d]);
+        let (learner, advisor) = (
+            SquashedGaussian {
+                mean: &lm,
+                log_std: &ls,
+            },
+            SquashedGaussian {
+                mean: &am,
+                log_std: &als,
+            },
+        );
+        for method in Method::ALL {
+            let params = Params {
+                method,
+                candidates,
+                psi: 0.1,
+            };
+            let mut scratch = Scratch::default();
+            let mut action = vec![0.0f32; d];
+            let mut examined = 0u64;
+            for _ in 0..20 {
+                intersect(
+                    &params,
+                    learner,
+                    advisor,
+                    &mut rng,
+                    &mut scratch,
+                    &mut action,
+                );
+            }
+            let t = Instant::now();
+            for _ in 0..queries {
+                examined += u64::from(
+                    intersect(
+                        &params,
+                        learner,
+                        advisor,
+                        &mut rng,
+                        &mut scratch,
+                        &mut action,
+                    )
+                    .examined,
+                );
+            }
+            let us = t.elapsed().as_secs_f64() * 1e6 / queries as f64;
+            out.push(serde_json::json!({
+                "bench": "intersect",
+                "method": method.name(),
+                "act_dim": d,
+                "candidates": candidates,
+                "us_per_state": us,
+                "mean_examined": examined as f64 / queries as f64,
+            }));
+        }
+    }
+    out
+}

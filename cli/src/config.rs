@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use selftransfer_learner::{Preset, SacConfig};
+use selftransfer_learner::{Preset, ReplayOnReset, SacConfig, SelfTransferConfig};
+use selftransfer_policy::intersection::Method as IntersectionMethod;
 use serde::{Deserialize, Serialize};
 
 /// The learning method.
@@ -14,6 +15,27 @@ use serde::{Deserialize, Serialize};
 pub enum Method {
     /// Plain Soft Actor-Critic.
     Sac,
+    /// Self-Transfer with Continuous Policy Intersection (Algorithm 1, sampled).
+    StPi,
+    /// Self-Transfer with the closed-form product of the two Gaussians.
+    StGauss,
+    /// Self-Transfer with the fuzzy-set minimum of the two possibility distributions.
+    StMin,
+    /// Self-Transfer with Probabilistic Policy Reuse.
+    StPpr,
+}
+
+impl Method {
+    /// The intersection method of a Self-Transfer method (`None` for plain SAC).
+    pub fn intersection(self) -> Option<IntersectionMethod> {
+        match self {
+            Method::Sac => None,
+            Method::StPi => Some(IntersectionMethod::Sampled),
+            Method::StGauss => Some(IntersectionMethod::GaussianProduct),
+            Method::StMin => Some(IntersectionMethod::Min),
+            Method::StPpr => Some(IntersectionMethod::Ppr),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -35,6 +57,14 @@ pub struct TrainConfig {
     pub keep_checkpoints: usize,
     /// Training diagnostics (losses, alpha, entropy) are logged every this many updates.
     pub diagnostics_every_updates: u64,
+    /// N, advisor candidates per intersection query (st-pi, st-min).
+    pub candidates: usize,
+    /// psi, the advisor's probability under PPR (st-ppr).
+    pub psi: f64,
+    /// An advisor loaded from a file (our snapshot or TorchScript) that advises from the first
+    /// step; the Self-Transfer freeze is then skipped.
+    pub advisor: Option<PathBuf>,
+    pub self_transfer: SelfTransferConfig,
     pub sac: SacConfig,
 }
 
@@ -69,6 +99,30 @@ pub struct TrainArgs {
     pub keep_checkpoints: Option<usize>,
     #[arg(long)]
     pub diagnostics_every_updates: Option<u64>,
+    /// N, advisor candidates per intersection query (default 4096).
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub candidates: Option<usize>,
+    /// psi, the advisor's probability under PPR (default 0.1).
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub psi: Option<f64>,
+    /// I: episodes before the actor is frozen into the advisor (default 100).
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub advisor_episodes: Option<u64>,
+    /// Freeze and reset every I episodes this many times (default 1).
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub generations: Option<u32>,
+    /// keep (default) or clear the replay buffer at the reset.
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub replay_on_reset: Option<ReplayOnReset>,
+    /// Run the random start phase again after the reset.
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub random_phase_again: bool,
+    /// The fresh agent starts from the first agent's initial weights.
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub same_init: bool,
+    /// Advise from the first step with this snapshot or TorchScript module.
+    #[arg(long, help_heading = "Self-Transfer")]
+    pub advisor: Option<PathBuf>,
     #[command(flatten)]
     pub sac: SacArgs,
 }
@@ -151,6 +205,10 @@ impl TrainConfig {
             checkpoint_every_steps: 10_000,
             keep_checkpoints: 3,
             diagnostics_every_updates: 100,
+            candidates: 4096,
+            psi: 0.1,
+            advisor: None,
+            self_transfer: SelfTransferConfig::default(),
             sac: SacConfig::preset(preset),
         }
     }
@@ -193,6 +251,22 @@ impl TrainConfig {
             keep_checkpoints,
             diagnostics_every_updates
         );
+        set!(candidates, psi);
+        if args.advisor.is_some() {
+            cfg.advisor = args.advisor.clone();
+        }
+        let st = &mut cfg.self_transfer;
+        if let Some(v) = args.advisor_episodes {
+            st.advisor_episodes = v;
+        }
+        if let Some(v) = args.generations {
+            st.generations = v;
+        }
+        if let Some(v) = args.replay_on_reset {
+            st.replay = v;
+        }
+        st.random_phase_again |= args.random_phase_again;
+        st.same_init |= args.same_init;
         args.sac.apply(&mut cfg.sac);
         cfg.validate()?;
         Ok(cfg)
@@ -203,6 +277,18 @@ impl TrainConfig {
         selftransfer_envs::make(&self.env)?;
         if self.steps == 0 {
             bail!("--steps must be positive");
+        }
+        if !(0.0..=1.0).contains(&self.psi) {
+            bail!("--psi must be a probability, got {}", self.psi);
+        }
+        if self.candidates == 0 || self.candidates > 1 << 20 {
+            bail!(
+                "--candidates must be in 1..=1048576, got {}",
+                self.candidates
+            );
+        }
+        if self.advisor.is_some() && self.method == Method::Sac {
+            bail!("--advisor needs a Self-Transfer method (st-pi, st-gauss, st-min, st-ppr)");
         }
         Ok(())
     }

@@ -27,6 +27,8 @@ struct Cli {
     command: Command,
 }
 
+// `Train` carries every training flag; the enum is built once per process, so its size is moot.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Train in one process (rollout and learner together).
@@ -69,6 +71,14 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Export an actor (a snapshot or a run's latest checkpoint) as TorchScript, so that any
+    /// libtorch program can run it: `forward(obs [B, obs_dim]) -> [B, 2 act_dim]` (mean, log_std).
+    Export {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Environments of the registry.
     Env {
         #[command(subcommand)]
@@ -91,6 +101,18 @@ enum EnvCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Intersection methods: microseconds per state (one state at a time, one thread).
+    Intersect {
+        #[arg(long, default_value_t = 4096)]
+        candidates: usize,
+        #[arg(long, value_delimiter = ',', default_value = "1,3,6,8")]
+        act_dims: Vec<usize>,
+        #[arg(long, default_value_t = 2000)]
+        queries: usize,
+        /// Accepted for symmetry; output is always JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
     /// SAC gradient updates per second (replay filled with random transitions; updates only).
     Sac {
         #[arg(long, default_value_t = 15)]
@@ -228,6 +250,13 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
+        Command::Export { checkpoint, out } => {
+            let actor = load_actor(&checkpoint, tch::Device::Cpu)?;
+            actor
+                .export_torchscript(&out)
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!("{}", out.display());
+        }
         Command::Env { command } => match command {
             EnvCommand::List => {
                 for name in selftransfer_envs::names() {
@@ -240,6 +269,16 @@ fn run(cli: Cli) -> Result<()> {
             }
         },
         Command::Bench { command } => match command {
+            BenchCommand::Intersect {
+                candidates,
+                act_dims,
+                queries,
+                json: _,
+            } => {
+                for line in bench::intersect(candidates, &act_dims, queries.max(1)) {
+                    println!("{line}");
+                }
+            }
             BenchCommand::Sac {
                 obs_dim,
                 act_dim,

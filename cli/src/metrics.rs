@@ -17,6 +17,12 @@ pub struct EpisodeRow {
     pub episode_return: f64,
     pub length: u32,
     pub wall_s: f64,
+    /// Share of this episode's executed actions that were advisor samples.
+    pub advisor_share: f64,
+    /// Mean index of the accepted advisor candidate (empty when none was accepted).
+    pub mean_accepted_index: Option<f64>,
+    /// Version of the advisor in use (0: none yet; Self-Transfer generation otherwise).
+    pub advisor_version: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -95,6 +101,9 @@ mod tests {
             episode_return: -1.0,
             length: 10,
             wall_s: 0.5,
+            advisor_share: 0.0,
+            mean_accepted_index: None,
+            advisor_version: 0,
         }
     }
 
@@ -116,6 +125,8 @@ mod tests {
             [0, 1, 2, 3]
         );
         let text = std::fs::read_to_string(&path).unwrap();
-        assert!(text.starts_with("episode,step,return,length,wall_s\n"));
+        assert!(text.starts_with(
+            "episode,step,return,length,wall_s,advisor_share,mean_accepted_index,advisor_version\n"
+        ));
     }
 }

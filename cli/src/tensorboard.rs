@@ -85,11 +85,8 @@ mod tests {
     fn masked_crc_matches_tensorflow() {
         // TensorFlow's crc32c test vector: crc32c("123456789") = 0xe3069283.
         assert_eq!(crc32c::crc32c(b"123456789"), 0xe306_9283);
-        let crc: u32 = 0xe306_9283;
-        assert_eq!(
-            masked_crc(b"123456789"),
-            ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
-        );
+        // ((crc >> 15) | (crc << 17)) + 0xa282ead8, computed by hand.
+        assert_eq!(masked_crc(b"123456789"), 0xc78a_b0e5);
     }
 
     #[test]

@@ -7,9 +7,10 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use selftransfer_actor::{ActionChoice, Rollout, choose_action};
+use selftransfer_actor::{ActionChoice, ActionSelector, ActionSource, Rollout};
 use selftransfer_learner::{Learner, Transition, checkpoint};
-use selftransfer_policy::{ActionScale, parse_device};
+use selftransfer_policy::intersection::Params;
+use selftransfer_policy::{ActionScale, AdvisorPolicy, GaussianActor, parse_device};
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
@@ -67,18 +68,46 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     let mut learner = Learner::new(cfg.sac.clone(), spec.obs_dim(), scale, cfg.seed, device);
 
     let mut state = LoopState {
-        actor_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xac7_0a),
+        actor_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x00ac_700a),
         wall_s: 0.0,
         next_checkpoint: cfg.checkpoint_every_steps,
     };
+    // The advisor: loaded from a file (advises from the first step), or frozen by Self-Transfer.
+    let mut advisor = match &cfg.advisor {
+        Some(path) => Some(AdvisorPolicy::load(path, spec.obs_dim(), device)?),
+        None => None,
+    };
+    if let Some(a) = &advisor
+        && a.act_dim() != spec.act_dim()
+    {
+        {
+            bail!(
+                "the advisor has {} action dimensions, {} has {}",
+                a.act_dim(),
+                cfg.env,
+                spec.act_dim()
+            );
+        }
+    }
     let mut resumed_from = None;
-    if opts.resume {
-        if let Some(dir) = checkpoint::latest(&ckpt_root) {
-            let extra = checkpoint::load(&dir, &mut learner)?;
-            state = serde_json::from_value(extra).context("checkpoint's loop state")?;
+    if opts.resume
+        && let Some(dir) = checkpoint::latest(&ckpt_root)
+    {
+        {
+            let restored = checkpoint::load(&dir, &mut learner)?;
+            state = serde_json::from_value(restored.extra).context("checkpoint's loop state")?;
+            if cfg.advisor.is_none() {
+                advisor = restored.advisor.map(AdvisorPolicy::Native);
+            }
             resumed_from = Some(dir);
         }
     }
+    let intersection = cfg.method.intersection().map(|method| Params {
+        method,
+        candidates: cfg.candidates,
+        psi: cfg.psi,
+    });
+    let self_transfer = intersection.is_some() && cfg.advisor.is_none();
     let counters = learner.counters.clone();
     let keep_episode = |r: &EpisodeRow| r.episode < counters.episodes;
     let keep_update = |r: &DiagnosticsRow| r.update <= counters.updates;
@@ -110,26 +139,31 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     bar.set_position(learner.counters.env_steps);
 
     let mut rollout = Rollout::new(env, cfg.seed, learner.counters.episodes);
-    let mut scratch = vec![0.0; 2 * spec.act_dim()];
+    let mut selector = ActionSelector::new(spec.act_dim());
+    let mut advice = EpisodeAdvice::default();
     let started = Instant::now();
     let wall_before = state.wall_s;
     let steps_before = learner.counters.env_steps;
     let diag_every = cfg.diagnostics_every_updates.max(1);
 
     while learner.counters.env_steps < cfg.steps {
-        let choice = if learner.counters.env_steps < cfg.sac.random_steps {
-            ActionChoice::Random
-        } else {
-            ActionChoice::Stochastic
+        let choice = match (learner.in_random_phase(), intersection, &advisor) {
+            (true, _, _) => ActionChoice::Random,
+            (false, Some(params), Some(_)) => ActionChoice::Advised(params),
+            _ => ActionChoice::Stochastic,
         };
         let (obs, action) = rollout.obs_and_action_mut();
-        choose_action(
+        let decision = selector.select(
             choice,
             Some(&learner.sac.actor),
+            advisor.as_ref(),
             obs,
             &mut state.actor_rng,
-            &mut scratch,
             action,
+        );
+        advice.record(
+            decision.source,
+            decision.outcome.and_then(|o| o.accepted_index),
         );
         let episode_end = rollout.step(|r| {
             learner.insert(&Transition {
@@ -181,7 +215,24 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
                 episode_return: end.episode_return,
                 length: end.length,
                 wall_s,
+                advisor_share: advice.share(),
+                mean_accepted_index: advice.mean_accepted_index(),
+                advisor_version: c.generation,
             })?;
+            advice = EpisodeAdvice::default();
+            if self_transfer
+                && let Some(frozen) = learner.self_transfer_step(&cfg.self_transfer, cfg.seed)
+            {
+                {
+                    tracing::info!(
+                        episode = c.episodes,
+                        step = c.env_steps,
+                        generation = learner.counters.generation,
+                        "froze the actor into the advisor and reset the agent"
+                    );
+                    advisor = Some(AdvisorPolicy::Native(frozen));
+                }
+            }
             let sps =
                 (c.env_steps - steps_before) as f64 / started.elapsed().as_secs_f64().max(1e-9);
             tb.scalars(
@@ -206,7 +257,13 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
                     state.next_checkpoint += cfg.checkpoint_every_steps.max(1);
                 }
                 state.wall_s = wall_s;
-                save_checkpoint(&ckpt_root, &learner, &state, cfg.keep_checkpoints)?;
+                save_checkpoint(
+                    &ckpt_root,
+                    &learner,
+                    own_advisor(cfg, &advisor),
+                    &state,
+                    cfg.keep_checkpoints,
+                )?;
                 tb.flush()?;
             }
         }
@@ -224,7 +281,13 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
         .is_none_or(|d| !d.ends_with(format!("step-{:010}", learner.counters.env_steps)))
     {
         state.wall_s = wall_s;
-        save_checkpoint(&ckpt_root, &learner, &state, cfg.keep_checkpoints)?;
+        save_checkpoint(
+            &ckpt_root,
+            &learner,
+            own_advisor(cfg, &advisor),
+            &state,
+            cfg.keep_checkpoints,
+        )?;
     }
     plot_run(
         out,
@@ -243,15 +306,59 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     })
 }
 
-fn save_checkpoint(root: &Path, learner: &Learner, state: &LoopState, keep: usize) -> Result<()> {
-    let dir = checkpoint::save(root, learner, serde_json::to_value(state)?, keep)?;
-    // The actor alone, for `eval` and as an advisor snapshot.
-    learner.sac.actor.save_snapshot(
-        &dir.join("actor.st"),
-        learner.counters.updates,
-        "checkpoint",
-    )?;
+fn save_checkpoint(
+    root: &Path,
+    learner: &Learner,
+    advisor: Option<&GaussianActor>,
+    state: &LoopState,
+    keep: usize,
+) -> Result<()> {
+    checkpoint::save(root, learner, advisor, serde_json::to_value(state)?, keep)?;
     Ok(())
+}
+
+/// The advisor that checkpoints must keep: one frozen by Self-Transfer (an advisor loaded from
+/// a file is loaded again from its path on resume).
+fn own_advisor<'a>(
+    cfg: &TrainConfig,
+    advisor: &'a Option<AdvisorPolicy>,
+) -> Option<&'a GaussianActor> {
+    match advisor {
+        Some(AdvisorPolicy::Native(a)) if cfg.advisor.is_none() => Some(a),
+        _ => None,
+    }
+}
+
+/// Per-episode record of how actions were chosen.
+#[derive(Default)]
+struct EpisodeAdvice {
+    steps: u64,
+    advisor_steps: u64,
+    accepted: u64,
+    accepted_index_sum: f64,
+}
+
+impl EpisodeAdvice {
+    fn record(&mut self, source: ActionSource, accepted_index: Option<u32>) {
+        self.steps += 1;
+        if source == ActionSource::Advisor {
+            self.advisor_steps += 1;
+        }
+        if let Some(i) = accepted_index {
+            self.accepted += 1;
+            self.accepted_index_sum += f64::from(i);
+        }
+    }
+    fn share(&self) -> f64 {
+        if self.steps == 0 {
+            0.0
+        } else {
+            self.advisor_steps as f64 / self.steps as f64
+        }
+    }
+    fn mean_accepted_index(&self) -> Option<f64> {
+        (self.accepted > 0).then(|| self.accepted_index_sum / self.accepted as f64)
+    }
 }
 
 /// Draws `learning_curve.png` from the run's `metrics.csv`.
@@ -259,8 +366,14 @@ pub fn plot_run(out: &Path, title: &str) -> Result<()> {
     let rows: Vec<EpisodeRow> = read_rows(&out.join("metrics.csv"))?;
     let steps: Vec<f64> = rows.iter().map(|r| r.step as f64).collect();
     let returns: Vec<f64> = rows.iter().map(|r| r.episode_return).collect();
+    // Vertical lines where the advisor changed (the Self-Transfer switch).
+    let switches: Vec<f64> = rows
+        .windows(2)
+        .filter(|w| w[1].advisor_version != w[0].advisor_version)
+        .map(|w| w[0].step as f64)
+        .collect();
     let tmp = out.join("learning_curve.tmp.png");
-    crate::plot::learning_curve(&tmp, title, &steps, &returns, &[])?;
+    crate::plot::learning_curve(&tmp, title, &steps, &returns, &switches)?;
     std::fs::rename(&tmp, out.join("learning_curve.png"))?;
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! Checkpoints: a folder `step-NNNNNNNNNN` per checkpoint under a run's `checkpoints/`, holding
-//! the agent's tensors (`agent.st`), the replay buffer (`replay.st`) and counters plus RNG and
-//! caller state (`state.json`). A folder is written under a temporary name and renamed into
+//! the agent's tensors (`agent.st`), the replay buffer (`replay.st`), counters plus RNG and
+//! caller state (`state.json`), the actor alone (`actor.st`, for `eval` or as an advisor) and,
+//! after a Self-Transfer reset, the frozen advisor (`advisor.st`). A folder is written under a temporary name and renamed into
 //! place, so a crash leaves either the previous or the new checkpoint, never half of one.
 
 use std::collections::HashMap;
@@ -8,7 +9,7 @@ use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use selftransfer_policy::{io::write_atomic, read_bundle, write_bundle};
+use selftransfer_policy::{GaussianActor, io::write_atomic, read_bundle, write_bundle};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
@@ -53,6 +54,7 @@ pub fn latest(root: &Path) -> Option<PathBuf> {
 pub fn save(
     root: &Path,
     learner: &Learner,
+    advisor: Option<&GaussianActor>,
     extra: serde_json::Value,
     keep: usize,
 ) -> Result<PathBuf> {
@@ -75,6 +77,18 @@ pub fn save(
     )?;
     let (meta, replay) = learner.replay.to_bytes();
     write_bundle(&tmp.path().join("replay.st"), "replay", meta, &replay)?;
+    let c = &learner.counters;
+    learner
+        .sac
+        .actor
+        .save_snapshot(&tmp.path().join("actor.st"), c.updates, "learner actor")?;
+    if let Some(advisor) = advisor {
+        advisor.save_snapshot(
+            &tmp.path().join("advisor.st"),
+            u64::from(c.generation),
+            "frozen advisor",
+        )?;
+    }
     let state = State {
         counters: learner.counters.clone(),
         rng: learner.rng.clone(),
@@ -96,8 +110,14 @@ pub fn save(
     Ok(final_dir)
 }
 
-/// Restores `learner` from a checkpoint folder; returns the caller's `extra` state.
-pub fn load(dir: &Path, learner: &mut Learner) -> Result<serde_json::Value> {
+/// What a checkpoint restores besides the learner.
+pub struct Restored {
+    pub extra: serde_json::Value,
+    pub advisor: Option<GaussianActor>,
+}
+
+/// Restores `learner` from a checkpoint folder.
+pub fn load(dir: &Path, learner: &mut Learner) -> Result<Restored> {
     let state_path = dir.join("state.json");
     let state: State = serde_json::from_slice(
         &std::fs::read(&state_path).with_context(|| format!("reading {}", state_path.display()))?,
@@ -124,7 +144,16 @@ pub fn load(dir: &Path, learner: &mut Learner) -> Result<serde_json::Value> {
     learner.replay = replay;
     learner.counters = state.counters;
     learner.rng = state.rng;
-    Ok(state.extra)
+    let advisor_path = dir.join("advisor.st");
+    let advisor = if advisor_path.is_file() {
+        Some(GaussianActor::load_snapshot(&advisor_path, learner.device)?.0)
+    } else {
+        None
+    };
+    Ok(Restored {
+        extra: state.extra,
+        advisor,
+    })
 }
 
 #[cfg(test)]
@@ -170,10 +199,19 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut a = learner();
         feed(&mut a, 20);
-        save(dir.path(), &a, serde_json::json!({"note": 1}), 3).unwrap();
+        let advisor = a.sac.actor.deep_copy();
+        save(
+            dir.path(),
+            &a,
+            Some(&advisor),
+            serde_json::json!({"note": 1}),
+            3,
+        )
+        .unwrap();
         let mut b = learner();
-        let extra = load(&latest(dir.path()).unwrap(), &mut b).unwrap();
-        assert_eq!(extra["note"], 1);
+        let restored = load(&latest(dir.path()).unwrap(), &mut b).unwrap();
+        assert_eq!(restored.extra["note"], 1);
+        assert!(restored.advisor.is_some());
         assert_eq!(a.counters, b.counters);
         feed(&mut a, 10);
         feed(&mut b, 10);
@@ -191,13 +229,13 @@ mod tests {
         let mut a = learner();
         for _ in 0..4 {
             feed(&mut a, 3);
-            save(dir.path(), &a, serde_json::Value::Null, 2).unwrap();
+            save(dir.path(), &a, None, serde_json::Value::Null, 2).unwrap();
         }
         let all = list(dir.path());
         assert_eq!(all.len(), 2);
         assert!(all[1].ends_with("step-0000000012"));
         std::fs::write(all[1].join("agent.st"), b"garbage").unwrap();
-        let err = load(&all[1], &mut learner()).unwrap_err().to_string();
+        let err = load(&all[1], &mut learner()).err().unwrap().to_string();
         assert!(err.contains("bad magic"), "{err}");
     }
 }

@@ -18,6 +18,16 @@ pub struct Counters {
     pub episodes: u64,
     /// Gradient updates done.
     pub updates: u64,
+    /// Self-Transfer resets done (the advisor's version).
+    #[serde(default)]
+    pub generation: u32,
+    /// `(env_steps, updates)` from which the rate limiter counts (moved when a reset clears the
+    /// replay buffer, so updates wait for it to refill).
+    #[serde(default)]
+    pub update_origin: (u64, u64),
+    /// Step from which the random start phase counts.
+    #[serde(default)]
+    pub random_origin: u64,
 }
 
 pub struct Learner {

@@ -11,6 +11,7 @@ mod critic;
 mod learner;
 mod replay;
 mod sac;
+mod self_transfer;
 
 pub use adam::Adam;
 pub use config::{Preset, SacConfig};
@@ -18,3 +19,4 @@ pub use critic::TwinCritic;
 pub use learner::{Counters, Learner};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use sac::{Sac, UpdateStats};
+pub use self_transfer::{ReplayOnReset, SelfTransferConfig, generation_seed};

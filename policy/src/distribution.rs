@@ -36,6 +36,22 @@ pub fn log_prob(mean: &Tensor, log_std: &Tensor, y: &Tensor) -> Tensor {
     log_prob_from_pre_tanh(mean, log_std, &u)
 }
 
+/// Draws a squashed action `y = tanh(mean + exp(log_std) * eps)` in plain Rust (for acting one
+/// state at a time without a round trip through libtorch).
+pub fn sample_squashed(mean: &[f32], log_std: &[f32], rng: &mut impl rand::Rng, out: &mut [f32]) {
+    for ((y, m), ls) in out.iter_mut().zip(mean).zip(log_std) {
+        let eps: f32 = rng.sample(rand_distr::StandardNormal);
+        *y = (m + ls.exp() * eps).tanh();
+    }
+}
+
+/// The deterministic action `tanh(mean)`.
+pub fn mode_squashed(mean: &[f32], out: &mut [f32]) {
+    for (y, m) in out.iter_mut().zip(mean) {
+        *y = m.tanh();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,21 +98,5 @@ mod tests {
         let density = log_prob_from_pre_tanh(&mean, &log_std, &u).exp();
         let integral = density.sum(Kind::Double).double_value(&[]) * (2.0 / (n - 1) as f64);
         assert!((integral - 1.0).abs() < 1e-3, "integral {integral}");
-    }
-}
-
-/// Draws a squashed action `y = tanh(mean + exp(log_std) * eps)` in plain Rust (for acting one
-/// state at a time without a round trip through libtorch).
-pub fn sample_squashed(mean: &[f32], log_std: &[f32], rng: &mut impl rand::Rng, out: &mut [f32]) {
-    for ((y, m), ls) in out.iter_mut().zip(mean).zip(log_std) {
-        let eps: f32 = rng.sample(rand_distr::StandardNormal);
-        *y = (m + ls.exp() * eps).tanh();
-    }
-}
-
-/// The deterministic action `tanh(mean)`.
-pub fn mode_squashed(mean: &[f32], out: &mut [f32]) {
-    for (y, m) in out.iter_mut().zip(mean) {
-        *y = m.tanh();
     }
 }

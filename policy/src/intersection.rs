@@ -4,7 +4,7 @@
 //!
 //! The hot loops use caller-owned scratch space and never allocate.
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
@@ -103,6 +103,23 @@ impl Default for Params {
 pub struct Scratch {
     candidates: Vec<f32>,
     score: Vec<f32>,
+    /// Per-dimension constants of the current query.
+    std_a: Vec<f32>,
+    inv_std_l: Vec<f32>,
+    inv_std_a: Vec<f32>,
+}
+
+impl Scratch {
+    fn prepare(&mut self, learner: SquashedGaussian, advisor: SquashedGaussian) {
+        self.std_a.clear();
+        self.std_a.extend(advisor.log_std.iter().map(|ls| ls.exp()));
+        self.inv_std_l.clear();
+        self.inv_std_l
+            .extend(learner.log_std.iter().map(|ls| (-ls).exp()));
+        self.inv_std_a.clear();
+        self.inv_std_a
+            .extend(advisor.log_std.iter().map(|ls| (-ls).exp()));
+    }
 }
 
 /// `log cosh(u)`, stable for any `u`: `|u| + log1p(exp(-2|u|)) - ln 2`.
@@ -116,28 +133,33 @@ fn log_cosh(u: f32) -> f32 {
 /// normaliser): `sum_d -0.5 ((u_d - mean_d) / std_d)^2 + 2 log cosh(u_d)`, the second term being
 /// the tanh Jacobian `-log(1 - tanh(u)^2)`.
 #[inline]
-fn log_density_unnormalised(
-    g: SquashedGaussian,
-    inv_std: impl Iterator<Item = f32>,
-    u: &[f32],
-) -> f32 {
+fn log_density_unnormalised(mean: &[f32], inv_std: &[f32], u: &[f32]) -> f32 {
     let mut acc = 0.0;
-    for ((&ud, &m), is) in u.iter().zip(g.mean).zip(inv_std) {
+    for ((&ud, &m), &is) in u.iter().zip(mean).zip(inv_std) {
         let z = (ud - m) * is;
         acc += -0.5 * z * z + 2.0 * log_cosh(ud);
     }
     acc
 }
 
-/// Draws pre-tanh samples of `g` into `out` (row-major `n x act_dim`).
-fn sample_pre_tanh(g: SquashedGaussian, n: usize, rng: &mut impl Rng, out: &mut Vec<f32>) {
+/// Draws `n` pre-tanh samples of `g` (whose standard deviations are `std`) into `out`
+/// (row-major `n x act_dim`). The noise comes from a small fast generator seeded by one draw
+/// of the caller's, so queries stay reproducible from the caller's seed.
+fn sample_pre_tanh(
+    g: SquashedGaussian,
+    std: &[f32],
+    n: usize,
+    rng: &mut impl Rng,
+    out: &mut Vec<f32>,
+) {
     let d = g.mean.len();
+    let mut fast = rand::rngs::SmallRng::seed_from_u64(rng.random());
     out.clear();
     out.resize(n * d, 0.0);
     for row in out.chunks_exact_mut(d) {
-        for ((x, &m), &ls) in row.iter_mut().zip(g.mean).zip(g.log_std) {
-            let eps: f32 = rng.sample(StandardNormal);
-            *x = m + ls.exp() * eps;
+        for ((x, &m), &s) in row.iter_mut().zip(g.mean).zip(std) {
+            let eps: f32 = fast.sample(StandardNormal);
+            *x = m + s * eps;
         }
     }
 }
@@ -184,12 +206,12 @@ pub fn sampled(
     out: &mut [f32],
 ) -> Outcome {
     let d = learner.mean.len();
-    sample_pre_tanh(advisor, n, rng, &mut scratch.candidates);
+    scratch.prepare(learner, advisor);
+    sample_pre_tanh(advisor, &scratch.std_a, n, rng, &mut scratch.candidates);
     scratch.score.clear();
     let mut best = f32::NEG_INFINITY;
     for u in scratch.candidates.chunks_exact(d) {
-        let inv_std = learner.log_std.iter().map(|ls| (-ls).exp());
-        let l = log_density_unnormalised(learner, inv_std, u);
+        let l = log_density_unnormalised(learner.mean, &scratch.inv_std_l, u);
         best = best.max(l);
         scratch.score.push(l);
     }
@@ -226,13 +248,15 @@ pub fn min(
     out: &mut [f32],
 ) -> Outcome {
     let d = learner.mean.len();
-    sample_pre_tanh(advisor, n, rng, &mut scratch.candidates);
+    scratch.prepare(learner, advisor);
+    sample_pre_tanh(advisor, &scratch.std_a, n, rng, &mut scratch.candidates);
     scratch.score.clear();
-    scratch.score.reserve(2 * n);
     let (mut best_l, mut best_a) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
     for u in scratch.candidates.chunks_exact(d) {
-        let l = log_density_unnormalised(learner, learner.log_std.iter().map(|ls| (-ls).exp()), u);
-        let a = log_density_unnormalised(advisor, advisor.log_std.iter().map(|ls| (-ls).exp()), u);
+        // The tanh Jacobian is common to both densities and cancels in their ratio, but each
+        // possibility is normalised by its own maximum, so both keep it.
+        let l = log_density_unnormalised(learner.mean, &scratch.inv_std_l, u);
+        let a = log_density_unnormalised(advisor.mean, &scratch.inv_std_a, u);
         best_l = best_l.max(l);
         best_a = best_a.max(a);
         scratch.score.push(l);

@@ -5,6 +5,7 @@
 //! or slices of `f32`.
 
 mod actor;
+mod advisor;
 mod device;
 pub mod distribution;
 mod flat;
@@ -14,6 +15,7 @@ mod scale;
 mod snapshot;
 
 pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers};
+pub use advisor::{AdvisorError, AdvisorPolicy};
 pub use device::parse_device;
 pub use flat::FlatParams;
 pub use scale::ActionScale;

@@ -13,7 +13,7 @@ use tch::Device;
 
 use crate::{ActorConfig, GaussianActor, io};
 
-const MAGIC: &[u8] = b"SELFTRANSFER-BUNDLE\n";
+pub(crate) const MAGIC: &[u8] = b"SELFTRANSFER-BUNDLE\n";
 /// Bumped when the layout changes; older readers refuse newer files.
 pub const FORMAT_VERSION: u32 = 1;
 /// Headers larger than this are refused (protects against reading garbage as a length).

@@ -6,9 +6,10 @@ use selftransfer_e2e::{run, run_ok, stdout_json};
 
 fn metrics(dir: &Path) -> Vec<csv::StringRecord> {
     let mut r = csv::Reader::from_path(dir.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = r.headers().unwrap().iter().collect();
     assert_eq!(
-        r.headers().unwrap(),
-        vec!["episode", "step", "return", "length", "wall_s"]
+        header[..5],
+        ["episode", "step", "return", "length", "wall_s"]
     );
     r.records().map(Result::unwrap).collect()
 }

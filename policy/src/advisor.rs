@@ -1,0 +1,209 @@
+//! A frozen advisor: any policy that maps a batch of observations to the pre-tanh Gaussian
+//! `(mean, log_std)`. Either one of our actors (a snapshot) or a TorchScript module from any
+//! source whose `forward(obs [B, obs_dim])` returns the tuple `(mean, log_std)` (the layout of
+//! Stable-Baselines3's SAC actor) or one tensor `[B, 2 act_dim]` holding mean then log_std
+//! (what `selftransfer export` writes: a traced module has a single output).
+
+use std::path::Path;
+
+use tch::{CModule, Device, IValue, Kind, Tensor};
+
+use crate::actor::copy_to_slice;
+use crate::{GaussianActor, SnapshotError};
+
+pub enum AdvisorPolicy {
+    Native(GaussianActor),
+    TorchScript {
+        module: CModule,
+        obs_dim: usize,
+        act_dim: usize,
+        device: Device,
+    },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AdvisorError {
+    #[error(transparent)]
+    Snapshot(#[from] SnapshotError),
+    #[error("{path}: not a selftransfer snapshot, and not loadable as TorchScript: {source}")]
+    NotTorchScript { path: String, source: tch::TchError },
+    #[error("{path}: {reason}")]
+    BadShape { path: String, reason: String },
+}
+
+impl AdvisorPolicy {
+    /// Loads a snapshot of ours or a TorchScript module; checks it against `obs_dim`.
+    pub fn load(path: &Path, obs_dim: usize, device: Device) -> Result<Self, AdvisorError> {
+        let bytes = std::fs::read(path).map_err(|source| SnapshotError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let shown = path.display().to_string();
+        let advisor = if bytes.starts_with(crate::snapshot::MAGIC) {
+            let (actor, _) = GaussianActor::load_snapshot_bytes(&bytes, device)?;
+            AdvisorPolicy::Native(actor)
+        } else {
+            let module = CModule::load_on_device(path, device).map_err(|source| {
+                AdvisorError::NotTorchScript {
+                    path: shown.clone(),
+                    source,
+                }
+            })?;
+            let probe = Tensor::zeros([1, obs_dim as i64], (Kind::Float, device));
+            let (mean, log_std) =
+                torchscript_forward(&module, &probe).map_err(|reason| AdvisorError::BadShape {
+                    path: shown.clone(),
+                    reason,
+                })?;
+            let act_dim = mean.size()[1] as usize;
+            if log_std.size() != mean.size() {
+                return Err(AdvisorError::BadShape {
+                    path: shown,
+                    reason: "mean and log_std differ in shape".into(),
+                });
+            }
+            AdvisorPolicy::TorchScript {
+                module,
+                obs_dim,
+                act_dim,
+                device,
+            }
+        };
+        if advisor.obs_dim() != obs_dim {
+            return Err(AdvisorError::BadShape {
+                path: path.display().to_string(),
+                reason: format!(
+                    "advisor expects {}-dimensional observations, the env has {obs_dim}",
+                    advisor.obs_dim()
+                ),
+            });
+        }
+        Ok(advisor)
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        match self {
+            Self::Native(a) => a.config.obs_dim,
+            Self::TorchScript { obs_dim, .. } => *obs_dim,
+        }
+    }
+
+    pub fn act_dim(&self) -> usize {
+        match self {
+            Self::Native(a) => a.config.act_dim,
+            Self::TorchScript { act_dim, .. } => *act_dim,
+        }
+    }
+
+    /// Writes the advisor's `(mean, log_std)` for a row-major batch of observations.
+    pub fn gaussian_params(&self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
+        match self {
+            Self::Native(a) => a.gaussian_params(obs, mean, log_std),
+            Self::TorchScript {
+                module,
+                obs_dim,
+                device,
+                ..
+            } => {
+                let batch = (obs.len() / obs_dim) as i64;
+                let x = Tensor::from_slice(obs)
+                    .view([batch, *obs_dim as i64])
+                    .to_device(*device);
+                let (m, l) =
+                    tch::no_grad(|| torchscript_forward(module, &x)).expect("checked at load");
+                copy_to_slice(&m, mean);
+                copy_to_slice(&l.clamp(crate::LOG_STD_MIN, crate::LOG_STD_MAX), log_std);
+            }
+        }
+    }
+}
+
+fn torchscript_forward(module: &CModule, obs: &Tensor) -> Result<(Tensor, Tensor), String> {
+    let out = module
+        .forward_is(&[IValue::Tensor(obs.shallow_clone())])
+        .map_err(|e| format!("forward failed: {e}"))?;
+    match out {
+        IValue::Tuple(mut v) if v.len() == 2 => match (v.remove(0), v.remove(0)) {
+            (IValue::Tensor(m), IValue::Tensor(l)) if m.dim() == 2 => {
+                Ok((m.to_kind(Kind::Float), l.to_kind(Kind::Float)))
+            }
+            _ => Err("forward must return two [B, act_dim] tensors".into()),
+        },
+        // The layout our exporter writes (a traced method returns one tensor).
+        IValue::Tensor(t) if t.dim() == 2 && t.size()[1] % 2 == 0 => {
+            let parts = t.to_kind(Kind::Float).chunk(2, -1);
+            Ok((parts[0].shallow_clone(), parts[1].shallow_clone()))
+        }
+        _ => Err("forward must return a (mean, log_std) tuple or one [B, 2 act_dim] tensor".into()),
+    }
+}
+
+impl GaussianActor {
+    /// Exports the actor as TorchScript: `forward(obs [B, obs_dim]) -> [B, 2 act_dim]`, the
+    /// pre-tanh mean then log_std.
+    pub fn export_torchscript(&self, path: &Path) -> Result<(), tch::TchError> {
+        let probe = Tensor::zeros(
+            [1, self.config.obs_dim as i64],
+            (Kind::Float, self.device()),
+        );
+        // Weights enter the trace as constants, so they must not require gradients; detach
+        // them before tracing starts (a detach inside the trace is itself recorded).
+        let frozen: Vec<(Tensor, Tensor)> = self
+            .layers_as(crate::Precision::F32)
+            .iter()
+            .map(|(w, b)| (w.detach(), b.detach()))
+            .collect();
+        let module = tch::no_grad(|| {
+            CModule::create_by_tracing("SelfTransferActor", "forward", &[probe], &mut |inputs| {
+                let (mean, log_std) = self.forward_layers(&frozen, &inputs[0]);
+                vec![Tensor::cat(&[mean, log_std], -1)]
+            })
+        })?;
+        let tmp = path.with_extension("tmp.pt");
+        module.save(&tmp)?;
+        std::fs::rename(&tmp, path).map_err(tch::TchError::Io)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{ActionScale, ActorConfig, with_torch_seed};
+
+    #[test]
+    fn snapshot_and_torchscript_advisors_agree_with_the_actor() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = ActorConfig::new(3, 2, ActionScale::new(vec![-1.0; 2], vec![1.0; 2]));
+        let actor = with_torch_seed(5, || GaussianActor::new(config, Device::Cpu));
+        let (snap, ts) = (dir.path().join("a.st"), dir.path().join("a.pt"));
+        actor.save_snapshot(&snap, 1, "").unwrap();
+        actor.export_torchscript(&ts).unwrap();
+
+        let obs = [0.2f32, -0.4, 0.9, 1.0, 0.0, -1.0];
+        let (mut m0, mut l0) = ([0.0; 4], [0.0; 4]);
+        actor.gaussian_params(&obs, &mut m0, &mut l0);
+        for path in [&snap, &ts] {
+            let adv = AdvisorPolicy::load(path, 3, Device::Cpu).unwrap();
+            assert_eq!((adv.obs_dim(), adv.act_dim()), (3, 2));
+            let (mut m, mut l) = ([0.0; 4], [0.0; 4]);
+            adv.gaussian_params(&obs, &mut m, &mut l);
+            for k in 0..4 {
+                assert!(
+                    (m[k] - m0[k]).abs() < 1e-5 && (l[k] - l0[k]).abs() < 1e-5,
+                    "{path:?}"
+                );
+            }
+        }
+        let err = AdvisorPolicy::load(&snap, 4, Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("3-dimensional"), "{err}");
+        std::fs::write(dir.path().join("junk.pt"), b"junk").unwrap();
+        let err = AdvisorPolicy::load(&dir.path().join("junk.pt"), 3, Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("not loadable as TorchScript"), "{err}");
+    }
+}
