@@ -3,5 +3,5 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/bootstrap-libtorch" ${SELFTRANSFER_TORCH_FLAVOUR:+--$SELFTRANSFER_TORCH_FLAVOUR}
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/selftransfer/target}"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-${SELFTRANSFER_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/selftransfer}/target}"
 cd "$ROOT"

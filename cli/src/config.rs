@@ -26,6 +26,17 @@ pub enum Method {
 }
 
 impl Method {
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Sac => "sac",
+            Method::StPi => "st-pi",
+            Method::StGauss => "st-gauss",
+            Method::StMin => "st-min",
+            Method::StPpr => "st-ppr",
+        }
+    }
+
     /// The intersection method of a Self-Transfer method (`None` for plain SAC).
     pub fn intersection(self) -> Option<IntersectionMethod> {
         match self {

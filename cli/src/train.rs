@@ -275,7 +275,7 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     learner.sac.actor.save_snapshot(
         &out.join("actor.st"),
         learner.counters.updates,
-        &format!("{} {:?} seed {}", cfg.env, cfg.method, cfg.seed),
+        &format!("{} {} seed {}", cfg.env, cfg.method.name(), cfg.seed),
     )?;
     if checkpoint::latest(&ckpt_root)
         .is_none_or(|d| !d.ends_with(format!("step-{:010}", learner.counters.env_steps)))
@@ -291,7 +291,7 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     }
     plot_run(
         out,
-        &format!("{} / {:?} / seed {}", cfg.env, cfg.method, cfg.seed),
+        &format!("{} / {} / seed {}", cfg.env, cfg.method.name(), cfg.seed),
     )?;
 
     let c = &learner.counters;
