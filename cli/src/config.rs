@@ -69,14 +69,26 @@ pub struct TrainConfig {
     /// Training diagnostics (losses, alpha, entropy) are logged every this many updates.
     pub diagnostics_every_updates: u64,
     /// N, advisor candidates per intersection query (st-pi, st-min).
+    #[serde(default = "default_candidates")]
     pub candidates: usize,
     /// psi, the advisor's probability under PPR (st-ppr).
+    #[serde(default = "default_psi")]
     pub psi: f64,
     /// An advisor loaded from a file (our snapshot or TorchScript) that advises from the first
     /// step; the Self-Transfer freeze is then skipped.
+    #[serde(default)]
     pub advisor: Option<PathBuf>,
+    #[serde(default)]
     pub self_transfer: SelfTransferConfig,
     pub sac: SacConfig,
+}
+
+fn default_candidates() -> usize {
+    4096
+}
+
+fn default_psi() -> f64 {
+    0.1
 }
 
 /// Flags shared by every command that trains.

@@ -1,6 +1,7 @@
 //! `selftransfer`: Self-Transfer reinforcement learning with Continuous Policy Intersection.
 
 mod bench;
+mod compare;
 mod config;
 mod metrics;
 mod plot;
@@ -78,6 +79,20 @@ enum Command {
         checkpoint: PathBuf,
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Mean learning curves of runs grouped by method, with 95% confidence bands across
+    /// seeds (PNG, plus the numbers as CSV beside it).
+    Plot {
+        /// Run folders (each with config.toml and metrics.csv).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Moving-mean window over episodes, applied to each run before averaging.
+        #[arg(long, default_value_t = 5)]
+        window: usize,
+        #[arg(long)]
+        title: Option<String>,
     },
     /// Environments of the registry.
     Env {
@@ -255,6 +270,15 @@ fn run(cli: Cli) -> Result<()> {
             actor
                 .export_torchscript(&out)
                 .with_context(|| format!("writing {}", out.display()))?;
+            println!("{}", out.display());
+        }
+        Command::Plot {
+            runs,
+            out,
+            window,
+            title,
+        } => {
+            compare::run(&runs, &out, window.max(1), title.as_deref())?;
             println!("{}", out.display());
         }
         Command::Env { command } => match command {

@@ -18,10 +18,13 @@ pub struct EpisodeRow {
     pub length: u32,
     pub wall_s: f64,
     /// Share of this episode's executed actions that were advisor samples.
+    #[serde(default)]
     pub advisor_share: f64,
     /// Mean index of the accepted advisor candidate (empty when none was accepted).
+    #[serde(default)]
     pub mean_accepted_index: Option<f64>,
     /// Version of the advisor in use (0: none yet; Self-Transfer generation otherwise).
+    #[serde(default)]
     pub advisor_version: u32,
 }
 
