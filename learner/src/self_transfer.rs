@@ -192,16 +192,43 @@ mod tests {
         }
         l.end_episode();
         let trained = actor_out(&l);
+        let trained_actor = l.sac.actor.params.flat.copy();
+        let trained_critic = l.sac.critic.params.flat.copy();
+        let trained_target = l.sac.critic_target.params.flat.copy();
         if let Some(a) = l.self_transfer_step(&st, 9) {
             advisor = Some(a);
         }
         let advisor = advisor.expect("episode 4 = I");
+        assert!(
+            advisor.params.flat.equal(&trained_actor),
+            "the advisor is the old actor, bit for bit"
+        );
+        assert!(
+            !l.sac.actor.params.flat.equal(&trained_actor),
+            "actor re-initialised"
+        );
+        assert!(
+            !l.sac.critic.params.flat.equal(&trained_critic),
+            "critics re-initialised"
+        );
+        assert!(
+            !l.sac.critic_target.params.flat.equal(&trained_target),
+            "targets re-initialised"
+        );
+        assert!(
+            l.sac
+                .critic_target
+                .params
+                .flat
+                .equal(&l.sac.critic.params.flat),
+            "targets start equal to the critics"
+        );
         let (mut m, mut s) = (vec![0.0], vec![0.0]);
         advisor.gaussian_params(&[0.5], &mut m, &mut s);
         assert_eq!(
             vec![m[0], s[0]],
             trained,
-            "the advisor is the trained actor"
+            "the advisor acts as the trained actor"
         );
         let fresh = actor_out(&l);
         assert_ne!(fresh, trained);

@@ -503,4 +503,109 @@ mod tests {
         }
         assert!("nope".parse::<Method>().is_err());
     }
+
+    /// CDF of the pre-tanh density proportional to `N(u; ma, sa) N(u; ml, sl) cosh(u)^2`, the
+    /// law of Algorithm 1's executed actions (advisor proposal times learner acceptance, whose
+    /// density in `a = tanh u` carries the Jacobian `1 / (1 - tanh^2 u) = cosh^2 u`), by
+    /// trapezoidal integration on a fine grid.
+    fn product_cdf(ma: f64, sa: f64, ml: f64, sl: f64) -> impl Fn(f64) -> f64 {
+        let (lo, hi, n) = (-8.0, 8.0, 160_000);
+        let h = (hi - lo) / n as f64;
+        let dens = |u: f64| {
+            (-0.5 * ((u - ma) / sa).powi(2) - 0.5 * ((u - ml) / sl).powi(2)).exp()
+                * u.cosh().powi(2)
+        };
+        let mut cdf = vec![0.0; n + 1];
+        for i in 1..=n {
+            let (a, b) = (lo + (i - 1) as f64 * h, lo + i as f64 * h);
+            cdf[i] = cdf[i - 1] + 0.5 * h * (dens(a) + dens(b));
+        }
+        let total = cdf[n];
+        move |u: f64| {
+            let i = (((u - lo) / h).floor().max(0.0) as usize).min(n);
+            cdf[i] / total
+        }
+    }
+
+    /// Kolmogorov-Smirnov statistic of `samples` against `cdf`.
+    fn ks(mut samples: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
+        samples.sort_by(f64::total_cmp);
+        let n = samples.len() as f64;
+        samples
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                let f = cdf(x);
+                (f - i as f64 / n).abs().max(((i + 1) as f64 / n - f).abs())
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn sampled_follows_the_product_density_ks_1d_and_3d() {
+        // Wide, partly overlapping policies where tanh is far from linear (so the Jacobian
+        // matters), N = 4096 as in the paper. KS critical value at alpha = 0.001 for n = 3000
+        // samples is 1.95 / sqrt(3000) = 0.036.
+        let cases: [(&[f32], &[f32], &[f32], &[f32]); 2] = [
+            (&[0.5], &[0.6], &[-0.2], &[0.8]),
+            (
+                &[0.5, -1.0, 0.0],
+                &[0.6, 0.3, 1.0],
+                &[-0.2, -0.5, 0.8],
+                &[0.8, 0.5, 0.7],
+            ),
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (lm, ls, am, as_) in cases {
+            let d = lm.len();
+            let ls: Vec<f32> = ls.iter().map(|s| s.ln()).collect();
+            let als: Vec<f32> = as_.iter().map(|s| s.ln()).collect();
+            let (l, a) = (g(lm, &ls), g(am, &als));
+            let mut scratch = Scratch::default();
+            let mut out = vec![0.0; d];
+            let n = 3000;
+            let mut per_dim = vec![Vec::with_capacity(n); d];
+            for _ in 0..n {
+                let o = sampled(l, a, 4096, &mut rng, &mut scratch, &mut out);
+                assert_eq!(o.source, Source::Advisor);
+                for k in 0..d {
+                    // Recover u from the executed action (clamped like the density code).
+                    per_dim[k].push(f64::from(out[k].clamp(-0.999_999, 0.999_999)).atanh());
+                }
+            }
+            // Both policies are diagonal, so the product factorises: each marginal is the
+            // 1-D product of that dimension's Gaussians.
+            for k in 0..d {
+                let cdf = product_cdf(
+                    am[k].into(),
+                    as_[k].into(),
+                    lm[k].into(),
+                    f64::from(ls[k]).exp(),
+                );
+                let stat = ks(per_dim[k].clone(), cdf);
+                assert!(stat < 0.036, "d = {d}, dim {k}: KS {stat}");
+            }
+            // And the law is not simply the advisor's: its KS distance is large.
+            let advisor_cdf = product_cdf(am[0].into(), as_[0].into(), 0.0, 1e6);
+            assert!(ks(per_dim[0].clone(), advisor_cdf) > 0.05);
+        }
+    }
+
+    #[test]
+    fn barely_overlapping_policies_never_fall_back_but_scan_far() {
+        // Learner at u = -2, advisor at u = +2, both with sd 0.3: the overlap is tiny, yet
+        // Algorithm 1 accepts an advisor candidate every time (the best candidate has p = 1);
+        // what changes is how far the scan goes before accepting.
+        let (l, ls, a, als) = ([-2.0f32], [0.3f32.ln()], [2.0f32], [0.3f32.ln()]);
+        let (_, outcomes) = run(Method::Sampled, g(&l, &ls), g(&a, &als), 4096, 300);
+        assert!(
+            outcomes.iter().all(|o| o.source == Source::Advisor),
+            "fallback rate must be 0"
+        );
+        let mean_examined = outcomes.iter().map(|o| f64::from(o.examined)).sum::<f64>() / 300.0;
+        assert!(mean_examined > 50.0, "{mean_examined}");
+        let (_, near) = run(Method::Sampled, g(&a, &ls), g(&a, &als), 4096, 300);
+        let near_examined = near.iter().map(|o| f64::from(o.examined)).sum::<f64>() / 300.0;
+        assert!(near_examined < 10.0, "{near_examined}");
+    }
 }
