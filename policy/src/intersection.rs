@@ -215,10 +215,25 @@ pub fn sampled(
         best = best.max(l);
         scratch.score.push(l);
     }
-    for (i, &l) in scratch.score.iter().enumerate() {
-        let p = (l - best).exp();
-        if p > rng.random::<f32>() {
-            squash_into(&scratch.candidates[i * d..(i + 1) * d], out);
+    for l in &mut scratch.score {
+        *l -= best; // log p_i
+    }
+    scan(learner, &scratch.candidates, &scratch.score, rng, out)
+}
+
+/// Scans the candidates in order, drawing `u_i ~ U(0, 1)` for each, and executes the first with
+/// `exp(log_accept[i]) > u_i`; if none is accepted, the learner samples (it has the last word).
+fn scan(
+    learner: SquashedGaussian,
+    candidates: &[f32],
+    log_accept: &[f32],
+    rng: &mut impl Rng,
+    out: &mut [f32],
+) -> Outcome {
+    let d = learner.mean.len();
+    for (i, &la) in log_accept.iter().enumerate() {
+        if la.exp() > rng.random::<f32>() {
+            squash_into(&candidates[i * d..(i + 1) * d], out);
             return Outcome {
                 source: Source::Advisor,
                 accepted_index: Some(i as u32),
@@ -230,7 +245,7 @@ pub fn sampled(
     Outcome {
         source: Source::Learner,
         accepted_index: None,
-        examined: n as u32,
+        examined: log_accept.len() as u32,
     }
 }
 
@@ -262,27 +277,16 @@ pub fn min(
         scratch.score.push(l);
         scratch.score.push(a);
     }
+    // log min(1, pi~_L / pi~_A), compacted into the first n entries.
     for i in 0..n {
         let (l, a) = (
             scratch.score[2 * i] - best_l,
             scratch.score[2 * i + 1] - best_a,
         );
-        let accept = (l - a).min(0.0).exp();
-        if accept > rng.random::<f32>() {
-            squash_into(&scratch.candidates[i * d..(i + 1) * d], out);
-            return Outcome {
-                source: Source::Advisor,
-                accepted_index: Some(i as u32),
-                examined: i as u32 + 1,
-            };
-        }
+        scratch.score[i] = (l - a).min(0.0);
     }
-    learner_sample(learner, rng, out);
-    Outcome {
-        source: Source::Learner,
-        accepted_index: None,
-        examined: n as u32,
-    }
+    scratch.score.truncate(n);
+    scan(learner, &scratch.candidates, &scratch.score, rng, out)
 }
 
 /// The product of the two pre-tanh Gaussians, per dimension:
