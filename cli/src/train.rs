@@ -80,27 +80,23 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     if let Some(a) = &advisor
         && a.act_dim() != spec.act_dim()
     {
-        {
-            bail!(
-                "the advisor has {} action dimensions, {} has {}",
-                a.act_dim(),
-                cfg.env,
-                spec.act_dim()
-            );
-        }
+        bail!(
+            "the advisor has {} action dimensions, {} has {}",
+            a.act_dim(),
+            cfg.env,
+            spec.act_dim()
+        );
     }
     let mut resumed_from = None;
     if opts.resume
         && let Some(dir) = checkpoint::latest(&ckpt_root)
     {
-        {
-            let restored = checkpoint::load(&dir, &mut learner)?;
-            state = serde_json::from_value(restored.extra).context("checkpoint's loop state")?;
-            if cfg.advisor.is_none() {
-                advisor = restored.advisor.map(AdvisorPolicy::Native);
-            }
-            resumed_from = Some(dir);
+        let restored = checkpoint::load(&dir, &mut learner)?;
+        state = serde_json::from_value(restored.extra).context("checkpoint's loop state")?;
+        if cfg.advisor.is_none() {
+            advisor = restored.advisor.map(AdvisorPolicy::Native);
         }
+        resumed_from = Some(dir);
     }
     let intersection = cfg.method.intersection().map(|method| Params {
         method,
@@ -223,15 +219,13 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
             if self_transfer
                 && let Some(frozen) = learner.self_transfer_step(&cfg.self_transfer, cfg.seed)
             {
-                {
-                    tracing::info!(
-                        episode = c.episodes,
-                        step = c.env_steps,
-                        generation = learner.counters.generation,
-                        "froze the actor into the advisor and reset the agent"
-                    );
-                    advisor = Some(AdvisorPolicy::Native(frozen));
-                }
+                tracing::info!(
+                    episode = c.episodes,
+                    step = c.env_steps,
+                    generation = learner.counters.generation,
+                    "froze the actor into the advisor and reset the agent"
+                );
+                advisor = Some(AdvisorPolicy::Native(frozen));
             }
             let sps =
                 (c.env_steps - steps_before) as f64 / started.elapsed().as_secs_f64().max(1e-9);
