@@ -2,7 +2,11 @@
 //! keeps the encoded descriptor set for gRPC server reflection.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let protos = ["selftransfer/v1/common.proto", "tensorboard/event.proto"];
+    let protos = [
+        "selftransfer/v1/common.proto",
+        "selftransfer/v1/advisor.proto",
+        "tensorboard/event.proto",
+    ];
     for p in &protos {
         println!("cargo:rerun-if-changed={p}");
     }

@@ -139,3 +139,101 @@ pub fn intersect(candidates: usize, act_dims: &[usize], queries: usize) -> Vec<s
     }
     out
 }
+
+/// Environment steps per second of each named environment: uniformly random actions, one
+/// thread, episode resets included (timed for `seconds` after a short warm-up).
+pub fn envs(names: &[String], seconds: f64) -> Result<Vec<serde_json::Value>> {
+    if !(seconds > 0.0 && seconds.is_finite()) {
+        anyhow::bail!("--seconds must be positive");
+    }
+    let mut out = Vec::new();
+    for name in names {
+        let mut env = selftransfer_envs::make(name)?;
+        let spec = env.spec().clone();
+        let (low, high) = (&spec.action_space.low, &spec.action_space.high);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut obs = vec![0.0f32; spec.obs_dim()];
+        let mut action = vec![0.0f32; spec.act_dim()];
+        env.reset(Some(0), &mut obs);
+        // Chunks of steps between clock reads; returns (steps, episodes ended).
+        let mut run = |until: Instant| {
+            let (mut steps, mut episodes) = (0u64, 0u64);
+            while Instant::now() < until {
+                for _ in 0..64 {
+                    for (k, a) in action.iter_mut().enumerate() {
+                        let (l, h) = (low[k], high[k]);
+                        let u: f32 = rng.random();
+                        *a = if l.is_finite() && h.is_finite() {
+                            l + (h - l) * u
+                        } else {
+                            2.0 * u - 1.0
+                        };
+                    }
+                    if env.step(&action, &mut obs).done() {
+                        env.reset(None, &mut obs);
+                        episodes += 1;
+                    }
+                    steps += 1;
+                }
+            }
+            (steps, episodes)
+        };
+        let warmup = std::time::Duration::from_secs_f64((0.1 * seconds).min(0.5));
+        run(Instant::now() + warmup);
+        let t = Instant::now();
+        let (steps, episodes) = run(t + std::time::Duration::from_secs_f64(seconds));
+        let secs = t.elapsed().as_secs_f64();
+        out.push(serde_json::json!({
+            "bench": "envs",
+            "env": spec.name,
+            "steps_per_sec": steps as f64 / secs,
+            "steps": steps,
+            "episodes": episodes,
+            "mean_episode_length": if episodes > 0 { Some(steps as f64 / episodes as f64) } else { None },
+            "seconds": secs,
+            "obs_dim": spec.obs_dim(),
+            "act_dim": spec.act_dim(),
+            "threads": 1,
+        }));
+    }
+    Ok(out)
+}
+
+/// `bench envs` results as an aligned table.
+pub fn envs_table(rows: &[serde_json::Value]) -> String {
+    let mut s = format!(
+        "{:<14} {:>12} {:>10} {:>9} {:>8}\n",
+        "env", "steps/s", "steps", "episodes", "mean len"
+    );
+    for r in rows {
+        let len = r["mean_episode_length"]
+            .as_f64()
+            .map_or("-".to_owned(), |l| format!("{l:.1}"));
+        s += &format!(
+            "{:<14} {:>12.0} {:>10} {:>9} {:>8}\n",
+            r["env"].as_str().unwrap_or("?"),
+            r["steps_per_sec"].as_f64().unwrap_or(0.0),
+            r["steps"],
+            r["episodes"],
+            len
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn env_bench_counts_steps_and_resets() {
+        let rows = super::envs(&["pendulum".to_owned()], 0.05).unwrap();
+        assert_eq!(rows.len(), 1);
+        let r = &rows[0];
+        assert_eq!(r["env"], "pendulum");
+        assert!(r["steps_per_sec"].as_f64().unwrap() > 0.0);
+        assert!(r["steps"].as_u64().unwrap() >= 64);
+        let table = super::envs_table(&rows);
+        assert!(table.lines().nth(1).unwrap().starts_with("pendulum"), "{table}");
+        assert!(super::envs(&["nope".to_owned()], 0.05).is_err());
+        assert!(super::envs(&["pendulum".to_owned()], 0.0).is_err());
+    }
+}

@@ -1,10 +1,14 @@
 //! `selftransfer`: Self-Transfer reinforcement learning with Continuous Policy Intersection.
 
+mod advise;
 mod bench;
+mod bench_advisor;
 mod compare;
 mod config;
 mod metrics;
 mod plot;
+mod render;
+mod serve;
 mod tensorboard;
 mod train;
 
@@ -94,6 +98,48 @@ enum Command {
         #[arg(long)]
         title: Option<String>,
     },
+    /// Serve a frozen advisor over gRPC (selftransfer.v1.AdvisorService, the standard health
+    /// service and server reflection; Prometheus metrics with --metrics-listen).
+    Advisor(serve::AdvisorArgs),
+    /// Send one intersection query to an advisor service and print the answer as JSON.
+    Advise(advise::AdviseArgs),
+    /// Draw one episode from the side into an animated GIF (environments with a scene).
+    Render {
+        #[arg(long)]
+        env: String,
+        /// A run folder (its latest checkpoint) or an actor snapshot file.
+        #[arg(long, group = "policy", required = true)]
+        checkpoint: Option<PathBuf>,
+        /// Uniformly random actions.
+        #[arg(long, group = "policy")]
+        random: bool,
+        /// All-zero actions.
+        #[arg(long, group = "policy")]
+        zero: bool,
+        /// Act with tanh(mean) instead of sampling.
+        #[arg(long)]
+        deterministic: bool,
+        /// The episode drawn is episode 0 of this seed, as in `eval --seed S`.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Stop after this many steps (default: the environment's time limit).
+        #[arg(long)]
+        max_steps: Option<u32>,
+        /// Draw every k-th step (the control step is 0.0165 s: 2 gives about 30 frames/s).
+        #[arg(long, default_value_t = 2)]
+        frame_every: u32,
+        /// Image size, WIDTHxHEIGHT.
+        #[arg(long, default_value = "320x240")]
+        size: String,
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        /// The GIF to write (atomically).
+        #[arg(long)]
+        out: PathBuf,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Environments of the registry.
     Env {
         #[command(subcommand)]
@@ -116,6 +162,30 @@ enum EnvCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// The advisor service under load over real gRPC: requests/s, states/s and latency.
+    Advisor {
+        /// An advisor to load; without it, one is started in this process on a loopback port.
+        #[arg(long)]
+        addr: Option<String>,
+        #[arg(long, default_value = "pendulum")]
+        env: String,
+        /// Concurrent callers (a comma-separated list runs one case each).
+        #[arg(long, value_delimiter = ',', default_value = "1,8,64")]
+        concurrency: Vec<usize>,
+        /// States per request (a list runs one case each).
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        states_per_request: Vec<usize>,
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 4096)]
+        candidates: u32,
+        /// sampled, gaussian-product, min or ppr.
+        #[arg(long, default_value = "sampled")]
+        method: selftransfer_policy::intersection::Method,
+        /// Accepted for symmetry; output is always JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
     /// Intersection methods: microseconds per state (one state at a time, one thread).
     Intersect {
         #[arg(long, default_value_t = 4096)]
@@ -125,6 +195,18 @@ enum BenchCommand {
         #[arg(long, default_value_t = 2000)]
         queries: usize,
         /// Accepted for symmetry; output is always JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Environment steps per second (random actions, one thread, resets included).
+    Envs {
+        /// An environment to time (repeatable); default: every registered one.
+        #[arg(long = "env", value_name = "NAME")]
+        envs: Vec<String>,
+        /// Timed seconds per environment.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// One JSON line per environment instead of a table.
         #[arg(long)]
         json: bool,
     },
@@ -232,29 +314,8 @@ fn run(cli: Cli) -> Result<()> {
             }
             let device = parse_device(&device).map_err(anyhow::Error::msg)?;
             let env = selftransfer_envs::make(&env)?;
-            let actor = match &checkpoint {
-                Some(path) => Some(load_actor(path, device)?),
-                None => None,
-            };
-            if let Some(a) = &actor {
-                let spec = env.spec();
-                if a.config.obs_dim != spec.obs_dim() || a.config.act_dim != spec.act_dim() {
-                    bail!(
-                        "the policy has obs/act dims {}/{} but {} has {}/{}",
-                        a.config.obs_dim,
-                        a.config.act_dim,
-                        spec.name,
-                        spec.obs_dim(),
-                        spec.act_dim()
-                    );
-                }
-            }
-            let choice = match (random, zero, deterministic) {
-                (true, _, _) => ActionChoice::Random,
-                (_, true, _) => ActionChoice::Zero,
-                (_, _, true) => ActionChoice::Deterministic,
-                _ => ActionChoice::Stochastic,
-            };
+            let actor = load_policy(checkpoint.as_deref(), env.spec(), device)?;
+            let choice = action_choice(random, zero, deterministic);
             let summary = evaluate(env, actor.as_ref(), choice, episodes, seed);
             if json {
                 println!("{}", serde_json::to_string(&summary)?);
@@ -281,6 +342,45 @@ fn run(cli: Cli) -> Result<()> {
             compare::run(&runs, &out, window.max(1), title.as_deref())?;
             println!("{}", out.display());
         }
+        Command::Render {
+            env,
+            checkpoint,
+            random,
+            zero,
+            deterministic,
+            seed,
+            max_steps,
+            frame_every,
+            size,
+            device,
+            out,
+            json,
+        } => {
+            render::check_out_path(&out)?;
+            let opts = render::options(render::parse_size(&size)?, frame_every)?;
+            let device = parse_device(&device).map_err(anyhow::Error::msg)?;
+            let env = selftransfer_envs::make(&env)?;
+            let actor = load_policy(checkpoint.as_deref(), env.spec(), device)?;
+            let choice = action_choice(random, zero, deterministic);
+            let (gif, mut summary) =
+                render::episode(env, actor.as_ref(), choice, seed, max_steps, &opts)?;
+            selftransfer_policy::io::write_atomic(&out, &gif)
+                .with_context(|| format!("writing {}", out.display()))?;
+            summary.out = out.display().to_string();
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!(
+                    "{}: {} steps, return {:.2}{}, {} frames, {} bytes",
+                    summary.out,
+                    summary.steps,
+                    summary.episode_return,
+                    if summary.terminated { " (terminated)" } else { "" },
+                    summary.frames,
+                    summary.bytes
+                );
+            }
+        }
         Command::Env { command } => match command {
             EnvCommand::List => {
                 for name in selftransfer_envs::names() {
@@ -292,7 +392,32 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(env.spec())?);
             }
         },
+        Command::Advisor(args) => serve::advisor(args)?,
+        Command::Advise(args) => advise::advise(args)?,
         Command::Bench { command } => match command {
+            BenchCommand::Advisor {
+                addr,
+                env,
+                concurrency,
+                states_per_request,
+                seconds,
+                candidates,
+                method,
+                json: _,
+            } => {
+                let lines = bench_advisor::run(&bench_advisor::AdvisorBench {
+                    addr,
+                    env,
+                    concurrency,
+                    states_per_request,
+                    seconds,
+                    candidates,
+                    method: selftransfer_advisor::validate::to_proto(method),
+                })?;
+                for line in lines {
+                    println!("{line}");
+                }
+            }
             BenchCommand::Intersect {
                 candidates,
                 act_dims,
@@ -301,6 +426,28 @@ fn run(cli: Cli) -> Result<()> {
             } => {
                 for line in bench::intersect(candidates, &act_dims, queries.max(1)) {
                     println!("{line}");
+                }
+            }
+            BenchCommand::Envs {
+                envs,
+                seconds,
+                json,
+            } => {
+                let names = if envs.is_empty() {
+                    selftransfer_envs::names()
+                        .into_iter()
+                        .map(str::to_owned)
+                        .collect()
+                } else {
+                    envs
+                };
+                let rows = bench::envs(&names, seconds)?;
+                if json {
+                    for row in &rows {
+                        println!("{row}");
+                    }
+                } else {
+                    print!("{}", bench::envs_table(&rows));
                 }
             }
             BenchCommand::Sac {
@@ -329,6 +476,40 @@ fn run(cli: Cli) -> Result<()> {
         },
     }
     Ok(())
+}
+
+/// The policy for `spec` from `checkpoint` (see `load_actor`), checked against its
+/// dimensions; `None` without a checkpoint (random or zero actions).
+fn load_policy(
+    checkpoint: Option<&Path>,
+    spec: &selftransfer_envs::EnvSpec,
+    device: tch::Device,
+) -> Result<Option<GaussianActor>> {
+    let Some(path) = checkpoint else {
+        return Ok(None);
+    };
+    let a = load_actor(path, device)?;
+    if a.config.obs_dim != spec.obs_dim() || a.config.act_dim != spec.act_dim() {
+        bail!(
+            "the policy has obs/act dims {}/{} but {} has {}/{}",
+            a.config.obs_dim,
+            a.config.act_dim,
+            spec.name,
+            spec.obs_dim(),
+            spec.act_dim()
+        );
+    }
+    Ok(Some(a))
+}
+
+/// How `eval` and `render` act, from their flags.
+fn action_choice(random: bool, zero: bool, deterministic: bool) -> ActionChoice {
+    match (random, zero, deterministic) {
+        (true, _, _) => ActionChoice::Random,
+        (_, true, _) => ActionChoice::Zero,
+        (_, _, true) => ActionChoice::Deterministic,
+        _ => ActionChoice::Stochastic,
+    }
 }
 
 /// An actor from a snapshot file or from a run folder's latest checkpoint.

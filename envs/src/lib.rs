@@ -6,15 +6,20 @@
 //! state's value must still be bootstrapped). Observations are written into caller-owned
 //! buffers so that stepping never allocates.
 
+pub mod locomotion;
 mod pendulum;
 mod registry;
+mod scene;
 mod space;
 mod time_limit;
+mod vec_env;
 
 pub use pendulum::Pendulum;
 pub use registry::{EnvError, make, names};
+pub use scene::{Primitive, Scene};
 pub use space::BoxSpace;
 pub use time_limit::TimeLimit;
+pub use vec_env::VecEnv;
 
 /// Static description of an environment.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -37,7 +42,7 @@ impl EnvSpec {
 }
 
 /// What one step returns besides the observation.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StepOutcome {
     pub reward: f64,
     /// A terminal state of the MDP: do not bootstrap.
@@ -63,6 +68,11 @@ pub trait Env: Send {
     /// Applies `action` (length `act_dim`; values outside the action space are clipped) and
     /// writes the next observation.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepOutcome;
+
+    /// The drawable state, for environments that can be rendered.
+    fn scene(&self) -> Option<&dyn Scene> {
+        None
+    }
 }
 
 impl<E: Env + ?Sized> Env for Box<E> {
@@ -74,5 +84,8 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepOutcome {
         (**self).step(action, obs)
+    }
+    fn scene(&self) -> Option<&dyn Scene> {
+        (**self).scene()
     }
 }

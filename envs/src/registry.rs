@@ -1,3 +1,4 @@
+use crate::locomotion::{ant, halfcheetah, hopper, walker2d};
 use crate::{Env, Pendulum, TimeLimit};
 
 #[derive(Debug, thiserror::Error)]
@@ -9,9 +10,23 @@ pub enum EnvError {
 /// (registry name, aliases, constructor)
 type Entry = (&'static str, &'static [&'static str], fn() -> Box<dyn Env>);
 
-const REGISTRY: &[Entry] = &[("pendulum", &["Pendulum-v1"], || {
-    Box::new(TimeLimit::new(Pendulum::new()))
-})];
+const REGISTRY: &[Entry] = &[
+    ("pendulum", &["Pendulum-v1"], || {
+        Box::new(TimeLimit::new(Pendulum::new()))
+    }),
+    ("hopper", &["HopperBulletEnv-v0"], || {
+        Box::new(TimeLimit::new(hopper()))
+    }),
+    ("walker2d", &["Walker2DBulletEnv-v0"], || {
+        Box::new(TimeLimit::new(walker2d()))
+    }),
+    ("halfcheetah", &["HalfCheetahBulletEnv-v0"], || {
+        Box::new(TimeLimit::new(halfcheetah()))
+    }),
+    ("ant", &["AntBulletEnv-v0"], || {
+        Box::new(TimeLimit::new(ant()))
+    }),
+];
 
 /// Names of every registered environment.
 pub fn names() -> Vec<&'static str> {

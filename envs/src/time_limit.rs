@@ -1,4 +1,4 @@
-use crate::{Env, EnvSpec, StepOutcome};
+use crate::{Env, EnvSpec, Scene, StepOutcome};
 
 /// Truncates episodes after `spec().max_episode_steps` steps (Gymnasium's `TimeLimit`).
 pub struct TimeLimit<E> {
@@ -30,5 +30,8 @@ impl<E: Env> Env for TimeLimit<E> {
             outcome.truncated = true;
         }
         outcome
+    }
+    fn scene(&self) -> Option<&dyn Scene> {
+        self.inner.scene()
     }
 }

@@ -38,40 +38,26 @@ impl AdvisorPolicy {
             path: path.to_owned(),
             source,
         })?;
-        let shown = path.display().to_string();
+        Self::from_bytes(&bytes, &path.display().to_string(), obs_dim, device)
+    }
+
+    /// Parses the bytes of a snapshot of ours or of a TorchScript module (e.g. received over
+    /// gRPC); `origin` names them in errors. Checks the advisor against `obs_dim`.
+    pub fn from_bytes(
+        bytes: &[u8],
+        origin: &str,
+        obs_dim: usize,
+        device: Device,
+    ) -> Result<Self, AdvisorError> {
         let advisor = if bytes.starts_with(crate::snapshot::MAGIC) {
-            let (actor, _) = GaussianActor::load_snapshot_bytes(&bytes, device)?;
+            let (actor, _) = GaussianActor::load_snapshot_bytes(bytes, device)?;
             AdvisorPolicy::Native(actor)
         } else {
-            let module = CModule::load_on_device(path, device).map_err(|source| {
-                AdvisorError::NotTorchScript {
-                    path: shown.clone(),
-                    source,
-                }
-            })?;
-            let probe = Tensor::zeros([1, obs_dim as i64], (Kind::Float, device));
-            let (mean, log_std) =
-                torchscript_forward(&module, &probe).map_err(|reason| AdvisorError::BadShape {
-                    path: shown.clone(),
-                    reason,
-                })?;
-            let act_dim = mean.size()[1] as usize;
-            if log_std.size() != mean.size() {
-                return Err(AdvisorError::BadShape {
-                    path: shown,
-                    reason: "mean and log_std differ in shape".into(),
-                });
-            }
-            AdvisorPolicy::TorchScript {
-                module,
-                obs_dim,
-                act_dim,
-                device,
-            }
+            Self::torchscript_from_bytes(bytes, origin, obs_dim, device)?
         };
         if advisor.obs_dim() != obs_dim {
             return Err(AdvisorError::BadShape {
-                path: path.display().to_string(),
+                path: origin.to_owned(),
                 reason: format!(
                     "advisor expects {}-dimensional observations, the env has {obs_dim}",
                     advisor.obs_dim()
@@ -79,6 +65,36 @@ impl AdvisorPolicy {
             });
         }
         Ok(advisor)
+    }
+
+    /// Loads a TorchScript module and probes its output layout with one zero observation.
+    pub fn torchscript_from_bytes(
+        bytes: &[u8],
+        origin: &str,
+        obs_dim: usize,
+        device: Device,
+    ) -> Result<Self, AdvisorError> {
+        let module = CModule::load_data_on_device(&mut std::io::Cursor::new(bytes), device)
+            .map_err(|source| AdvisorError::NotTorchScript {
+                path: origin.to_owned(),
+                source,
+            })?;
+        let bad_shape = |reason: String| AdvisorError::BadShape {
+            path: origin.to_owned(),
+            reason,
+        };
+        let probe = Tensor::zeros([1, obs_dim as i64], (Kind::Float, device));
+        let (mean, log_std) =
+            tch::no_grad(|| torchscript_forward(&module, &probe)).map_err(bad_shape)?;
+        if log_std.size() != mean.size() {
+            return Err(bad_shape("mean and log_std differ in shape".into()));
+        }
+        Ok(AdvisorPolicy::TorchScript {
+            module,
+            obs_dim,
+            act_dim: mean.size()[1] as usize,
+            device,
+        })
     }
 
     pub fn obs_dim(&self) -> usize {

@@ -2,9 +2,13 @@
 //! learner's actions, as plain functions over the two policies' pre-tanh diagonal Gaussians
 //! for one state. Actions are squashed, in [-1, 1]^n. See docs/ALGORITHMS.md.
 //!
-//! The hot loops use caller-owned scratch space and never allocate.
+//! The hot loops use caller-owned scratch space and never allocate. The candidate methods
+//! (`sampled`, `min`) run on the SIMD kernel of `crate::kernel` (AVX-512, AVX2 or portable,
+//! chosen at run time); see docs/ALGORITHMS.md ("Implementation") for its design.
 
-use rand::{Rng, SeedableRng};
+use crate::fastmath::{Lanes, W};
+use crate::kernel::{self, Level, Query};
+use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
@@ -101,72 +105,102 @@ impl Default for Params {
 /// Reusable buffers for `candidates x act_dim` advisor samples and their scores.
 #[derive(Default)]
 pub struct Scratch {
+    /// Pre-tanh candidates, column-major: `candidates[k * n_pad + i]` is dimension `k` of
+    /// candidate `i`; `n_pad` is the candidate count rounded up to the kernel's `2 W`.
     candidates: Vec<f32>,
+    /// Learner scores (`log pi_L` up to a constant) and, for `min`, advisor scores.
     score: Vec<f32>,
+    score_a: Vec<f32>,
     /// Per-dimension constants of the current query.
     std_a: Vec<f32>,
     inv_std_l: Vec<f32>,
-    inv_std_a: Vec<f32>,
 }
 
 impl Scratch {
-    fn prepare(&mut self, learner: SquashedGaussian, advisor: SquashedGaussian) {
+    /// Sizes the buffers for `n` candidates (reusing their capacity) and returns `n_pad`.
+    fn prepare(
+        &mut self,
+        learner: SquashedGaussian,
+        advisor: SquashedGaussian,
+        n: usize,
+        with_advisor_score: bool,
+    ) -> usize {
+        let d = learner.mean.len();
+        assert!(
+            learner.log_std.len() == d && advisor.mean.len() == d && advisor.log_std.len() == d,
+            "learner and advisor must have the same action dimension"
+        );
         self.std_a.clear();
         self.std_a.extend(advisor.log_std.iter().map(|ls| ls.exp()));
         self.inv_std_l.clear();
         self.inv_std_l
             .extend(learner.log_std.iter().map(|ls| (-ls).exp()));
-        self.inv_std_a.clear();
-        self.inv_std_a
-            .extend(advisor.log_std.iter().map(|ls| (-ls).exp()));
+        let n_pad = n.div_ceil(2 * W) * 2 * W;
+        self.candidates.resize(d * n_pad, 0.0);
+        self.score.resize(n_pad, 0.0);
+        if with_advisor_score {
+            self.score_a.resize(n_pad, 0.0);
+        }
+        n_pad
     }
-}
 
-/// `log cosh(u)`, stable for any `u`: `|u| + log1p(exp(-2|u|)) - ln 2`.
-#[inline]
-fn log_cosh(u: f32) -> f32 {
-    let a = u.abs();
-    a + (-2.0 * a).exp().ln_1p() - std::f32::consts::LN_2
-}
-
-/// `log pi(tanh(u))` up to a constant that is the same for every `u` (the Gaussian's
-/// normaliser): `sum_d -0.5 ((u_d - mean_d) / std_d)^2 + 2 log cosh(u_d)`, the second term being
-/// the tanh Jacobian `-log(1 - tanh(u)^2)`.
-#[inline]
-fn log_density_unnormalised(mean: &[f32], inv_std: &[f32], u: &[f32]) -> f32 {
-    let mut acc = 0.0;
-    for ((&ud, &m), &is) in u.iter().zip(mean).zip(inv_std) {
-        let z = (ud - m) * is;
-        acc += -0.5 * z * z + 2.0 * log_cosh(ud);
+    /// Draws and scores `n` advisor candidates with the kernel; the padding past `n` gets
+    /// score `-inf`. Returns `n_pad`.
+    fn draw(
+        &mut self,
+        learner: SquashedGaussian,
+        advisor: SquashedGaussian,
+        n: usize,
+        with_advisor_score: bool,
+        level: Level,
+        lanes: &mut Lanes,
+    ) -> usize {
+        let n_pad = self.prepare(learner, advisor, n, with_advisor_score);
+        let q = Query {
+            adv_mean: advisor.mean,
+            adv_std: &self.std_a,
+            learner_mean: learner.mean,
+            learner_inv_std: &self.inv_std_l,
+        };
+        let score_a = with_advisor_score.then_some(&mut self.score_a[..]);
+        kernel::draw_and_score(level, lanes, &q, &mut self.candidates, &mut self.score, score_a);
+        self.score[n..].fill(f32::NEG_INFINITY);
+        if with_advisor_score {
+            self.score_a[n..].fill(f32::NEG_INFINITY);
+        }
+        n_pad
     }
-    acc
-}
 
-/// Draws `n` pre-tanh samples of `g` (whose standard deviations are `std`) into `out`
-/// (row-major `n x act_dim`). The noise comes from a small fast generator seeded by one draw
-/// of the caller's, so queries stay reproducible from the caller's seed.
-fn sample_pre_tanh(
-    g: SquashedGaussian,
-    std: &[f32],
-    n: usize,
-    rng: &mut impl Rng,
-    out: &mut Vec<f32>,
-) {
-    let d = g.mean.len();
-    let mut fast = rand::rngs::SmallRng::seed_from_u64(rng.random());
-    out.clear();
-    out.resize(n * d, 0.0);
-    for row in out.chunks_exact_mut(d) {
-        for ((x, &m), &s) in row.iter_mut().zip(g.mean).zip(std) {
-            let eps: f32 = fast.sample(StandardNormal);
-            *x = m + s * eps;
+    /// Executes candidate `i`: `out = tanh(u_i)`.
+    fn execute(&self, i: usize, n_pad: usize, out: &mut [f32]) {
+        for (k, y) in out.iter_mut().enumerate() {
+            *y = self.candidates[k * n_pad + i].tanh();
         }
     }
 }
 
-fn squash_into(u: &[f32], out: &mut [f32]) {
-    for (y, &x) in out.iter_mut().zip(u) {
-        *y = x.tanh();
+/// The outcome of a scan that accepted candidate `i`, or of the learner's fallback after `n`.
+fn scan_outcome(
+    accepted: Option<usize>,
+    n: usize,
+    learner: SquashedGaussian,
+    rng: &mut impl Rng,
+    out: &mut [f32],
+) -> Outcome {
+    match accepted {
+        Some(i) => Outcome {
+            source: Source::Advisor,
+            accepted_index: Some(i as u32),
+            examined: i as u32 + 1,
+        },
+        None => {
+            learner_sample(learner, rng, out);
+            Outcome {
+                source: Source::Learner,
+                accepted_index: None,
+                examined: n as u32,
+            }
+        }
     }
 }
 
@@ -205,48 +239,38 @@ pub fn sampled(
     scratch: &mut Scratch,
     out: &mut [f32],
 ) -> Outcome {
-    let d = learner.mean.len();
-    scratch.prepare(learner, advisor);
-    sample_pre_tanh(advisor, &scratch.std_a, n, rng, &mut scratch.candidates);
-    scratch.score.clear();
-    let mut best = f32::NEG_INFINITY;
-    for u in scratch.candidates.chunks_exact(d) {
-        let l = log_density_unnormalised(learner.mean, &scratch.inv_std_l, u);
-        best = best.max(l);
-        scratch.score.push(l);
-    }
-    for l in &mut scratch.score {
-        *l -= best; // log p_i
-    }
-    scan(learner, &scratch.candidates, &scratch.score, rng, out)
+    sampled_at(Level::detect(), learner, advisor, n, rng, scratch, out)
 }
 
-/// Scans the candidates in order, drawing `u_i ~ U(0, 1)` for each, and executes the first with
-/// `exp(log_accept[i]) > u_i`; if none is accepted, the learner samples (it has the last word).
-fn scan(
+/// `sampled` on a given kernel level (the tests run every level the CPU has).
+fn sampled_at(
+    level: Level,
     learner: SquashedGaussian,
-    candidates: &[f32],
-    log_accept: &[f32],
+    advisor: SquashedGaussian,
+    n: usize,
     rng: &mut impl Rng,
+    scratch: &mut Scratch,
     out: &mut [f32],
 ) -> Outcome {
-    let d = learner.mean.len();
-    for (i, &la) in log_accept.iter().enumerate() {
-        if la.exp() > rng.random::<f32>() {
-            squash_into(&candidates[i * d..(i + 1) * d], out);
-            return Outcome {
-                source: Source::Advisor,
-                accepted_index: Some(i as u32),
-                examined: i as u32 + 1,
-            };
-        }
+    if n == 0 {
+        return scan_outcome(None, 0, learner, rng, out);
     }
-    learner_sample(learner, rng, out);
-    Outcome {
-        source: Source::Learner,
-        accepted_index: None,
-        examined: log_accept.len() as u32,
+    // The candidates' and the scan's randomness: W xoshiro128++ streams seeded by one draw of
+    // the caller's generator, so a query is reproducible from the caller's seed.
+    let mut lanes = Lanes::seed_from_u64(rng.random());
+    let n_pad = scratch.draw(learner, advisor, n, false, level, &mut lanes);
+    let best = kernel::max(&scratch.score);
+    // A non-finite maximum (every score -inf or NaN: only for absurd inputs such as a z-score
+    // overflowing f32) leaves the possibilities undefined; the learner decides.
+    let accepted = if best.is_finite() {
+        kernel::scan(level, &mut lanes, n, &scratch.score, best, None)
+    } else {
+        None
+    };
+    if let Some(i) = accepted {
+        scratch.execute(i, n_pad, out);
     }
+    scan_outcome(accepted, n, learner, rng, out)
 }
 
 /// The fuzzy-set intersection: the normalised `min(pi~_L, pi~_A)` of the two possibility
@@ -262,31 +286,44 @@ pub fn min(
     scratch: &mut Scratch,
     out: &mut [f32],
 ) -> Outcome {
-    let d = learner.mean.len();
-    scratch.prepare(learner, advisor);
-    sample_pre_tanh(advisor, &scratch.std_a, n, rng, &mut scratch.candidates);
-    scratch.score.clear();
-    let (mut best_l, mut best_a) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
-    for u in scratch.candidates.chunks_exact(d) {
-        // The tanh Jacobian is common to both densities and cancels in their ratio, but each
-        // possibility is normalised by its own maximum, so both keep it.
-        let l = log_density_unnormalised(learner.mean, &scratch.inv_std_l, u);
-        let a = log_density_unnormalised(advisor.mean, &scratch.inv_std_a, u);
-        best_l = best_l.max(l);
-        best_a = best_a.max(a);
-        scratch.score.push(l);
-        scratch.score.push(a);
+    min_at(Level::detect(), learner, advisor, n, rng, scratch, out)
+}
+
+/// `min` on a given kernel level.
+fn min_at(
+    level: Level,
+    learner: SquashedGaussian,
+    advisor: SquashedGaussian,
+    n: usize,
+    rng: &mut impl Rng,
+    scratch: &mut Scratch,
+    out: &mut [f32],
+) -> Outcome {
+    if n == 0 {
+        return scan_outcome(None, 0, learner, rng, out);
     }
-    // log min(1, pi~_L / pi~_A), compacted into the first n entries.
-    for i in 0..n {
-        let (l, a) = (
-            scratch.score[2 * i] - best_l,
-            scratch.score[2 * i + 1] - best_a,
-        );
-        scratch.score[i] = (l - a).min(0.0);
+    let mut lanes = Lanes::seed_from_u64(rng.random());
+    // The tanh Jacobian is common to both densities and cancels in their ratio, but each
+    // possibility is normalised by its own maximum, so both scores keep it.
+    let n_pad = scratch.draw(learner, advisor, n, true, level, &mut lanes);
+    let (best_l, best_a) = (kernel::max(&scratch.score), kernel::max(&scratch.score_a));
+    let accepted = if best_l.is_finite() && best_a.is_finite() {
+        // log min(1, pi~_L / pi~_A) per candidate, computed lazily by the scan.
+        kernel::scan(
+            level,
+            &mut lanes,
+            n,
+            &scratch.score,
+            best_l,
+            Some((&scratch.score_a, best_a)),
+        )
+    } else {
+        None
+    };
+    if let Some(i) = accepted {
+        scratch.execute(i, n_pad, out);
     }
-    scratch.score.truncate(n);
-    scan(learner, &scratch.candidates, &scratch.score, rng, out)
+    scan_outcome(accepted, n, learner, rng, out)
 }
 
 /// The product of the two pre-tanh Gaussians, per dimension:
@@ -611,5 +648,322 @@ mod tests {
         let (_, near) = run(Method::Sampled, g(&a, &ls), g(&a, &als), 4096, 300);
         let near_examined = near.iter().map(|o| f64::from(o.examined)).sum::<f64>() / 300.0;
         assert!(near_examined < 10.0, "{near_examined}");
+    }
+
+    /// A 1-D law in pre-tanh space given by an unnormalised density, tabulated on a fine grid
+    /// (trapezoidal rule): its CDF, quantiles and moments.
+    struct GridLaw {
+        lo: f64,
+        h: f64,
+        cdf: Vec<f64>,
+        mean: f64,
+        var: f64,
+        m4: f64,
+    }
+
+    impl GridLaw {
+        fn new(dens: impl Fn(f64) -> f64) -> Self {
+            let (lo, hi, n) = (-9.0, 9.0, 180_000);
+            let h = (hi - lo) / n as f64;
+            let ys: Vec<f64> = (0..=n).map(|i| dens(lo + i as f64 * h)).collect();
+            let mut cdf = vec![0.0; n + 1];
+            for i in 1..=n {
+                cdf[i] = cdf[i - 1] + 0.5 * h * (ys[i - 1] + ys[i]);
+            }
+            let total = cdf[n];
+            cdf.iter_mut().for_each(|c| *c /= total);
+            let moment = |f: &dyn Fn(f64) -> f64| {
+                (0..=n).map(|i| f(lo + i as f64 * h) * ys[i]).sum::<f64>() * h / total
+            };
+            let mean = moment(&|u| u);
+            let var = moment(&|u| (u - mean).powi(2));
+            let m4 = moment(&|u| (u - mean).powi(4));
+            Self { lo, h, cdf, mean, var, m4 }
+        }
+        fn cdf(&self, u: f64) -> f64 {
+            let x = ((u - self.lo) / self.h).clamp(0.0, (self.cdf.len() - 1) as f64);
+            let i = (x.floor() as usize).min(self.cdf.len() - 2);
+            let t = x - i as f64;
+            self.cdf[i] * (1.0 - t) + self.cdf[i + 1] * t
+        }
+        fn quantile(&self, p: f64) -> f64 {
+            let i = self.cdf.partition_point(|&c| c < p).max(1);
+            let (c0, c1) = (self.cdf[i - 1], self.cdf[i]);
+            let t = if c1 > c0 { (p - c0) / (c1 - c0) } else { 0.0 };
+            self.lo + (i as f64 - 1.0 + t) * self.h
+        }
+    }
+
+    /// Density in pre-tanh space of the normalised product `pi_A(a) pi_L(a)` (densities of the
+    /// action `a = tanh u`): `N(u; ma, sa) N(u; ml, sl) cosh(u)^2`, up to a constant.
+    fn product_density(ma: f64, sa: f64, ml: f64, sl: f64) -> impl Fn(f64) -> f64 {
+        move |u: f64| {
+            (-0.5 * ((u - ma) / sa).powi(2) - 0.5 * ((u - ml) / sl).powi(2) + 2.0 * u.cosh().ln())
+                .exp()
+        }
+    }
+
+    /// Pearson's chi-square of `samples` in `bins` equiprobable bins of `law`.
+    fn chi_square(samples: &[f64], law: &GridLaw, bins: usize) -> f64 {
+        let edges: Vec<f64> = (1..bins)
+            .map(|b| law.quantile(b as f64 / bins as f64))
+            .collect();
+        let mut counts = vec![0usize; bins];
+        for &x in samples {
+            counts[edges.partition_point(|&e| e < x)] += 1;
+        }
+        let e = samples.len() as f64 / bins as f64;
+        counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum()
+    }
+
+    /// Pre-tanh values (`atanh` of the action, clamped off +-1) of `draws` executed actions.
+    fn draws_at(
+        level: Level,
+        method: Method,
+        l: SquashedGaussian,
+        a: SquashedGaussian,
+        n: usize,
+        draws: usize,
+        seed: u64,
+    ) -> (Vec<Vec<f64>>, Vec<Outcome>) {
+        let d = l.mean.len();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut scratch = Scratch::default();
+        let mut out = vec![0.0; d];
+        let mut per_dim = vec![Vec::with_capacity(draws); d];
+        let mut outcomes = Vec::with_capacity(draws);
+        for _ in 0..draws {
+            let o = match method {
+                Method::Sampled => sampled_at(level, l, a, n, &mut rng, &mut scratch, &mut out),
+                Method::Min => min_at(level, l, a, n, &mut rng, &mut scratch, &mut out),
+                _ => unreachable!(),
+            };
+            outcomes.push(o);
+            for k in 0..d {
+                per_dim[k].push(f64::from(out[k].clamp(-0.999_999_9, 0.999_999_9)).atanh());
+            }
+        }
+        (per_dim, outcomes)
+    }
+
+    #[test]
+    fn sampled_chi_square_against_the_numerical_product_density_1d_every_level() {
+        // Wide, partly overlapping policies on the nonlinear part of tanh, N = 4096. 20 bins
+        // equiprobable under the product law; chi-square with 19 degrees of freedom exceeds
+        // 43.8 with probability 0.001.
+        let (lm, ls, am, als) = ([0.7f32], [0.5f32.ln()], [-0.3f32], [0.9f32.ln()]);
+        let law = GridLaw::new(product_density(-0.3, 0.9, 0.7, 0.5));
+        for level in Level::available() {
+            let (u, outcomes) = draws_at(
+                level,
+                Method::Sampled,
+                g(&lm, &ls),
+                g(&am, &als),
+                4096,
+                8000,
+                21,
+            );
+            assert!(outcomes.iter().all(|o| o.source == Source::Advisor));
+            let chi2 = chi_square(&u[0], &law, 20);
+            assert!(chi2 < 43.8, "{level:?}: chi2 {chi2}");
+            // The advisor's own law is far from it: the test has power.
+            let advisor = GridLaw::new(product_density(-0.3, 0.9, 0.0, 1e9));
+            assert!(chi_square(&u[0], &advisor, 20) > 200.0, "{level:?}");
+        }
+    }
+
+    #[test]
+    fn sampled_marginal_moments_match_the_product_in_8d() {
+        // Diagonal policies: the product law factorises, each marginal is the 1-D product of
+        // that dimension's two Gaussians. Per dimension, the sample mean and variance of u must
+        // be within 4.5 standard errors (with 16 tests, a false alarm has probability ~1e-4).
+        let lm = [0.5f32, -0.4, 0.0, 1.0, -1.2, 0.3, 0.8, -0.1];
+        let lsd = [0.6f32, 0.8, 1.0, 0.5, 0.7, 0.9, 0.6, 1.2];
+        let am = [0.1f32, 0.2, -0.3, 0.6, -0.8, 0.0, 1.2, 0.4];
+        let asd = [0.8f32, 0.9, 0.7, 0.9, 0.8, 1.0, 0.7, 0.9];
+        let ls: Vec<f32> = lsd.iter().map(|s| s.ln()).collect();
+        let als: Vec<f32> = asd.iter().map(|s| s.ln()).collect();
+        let draws = 6000;
+        let (u, outcomes) = draws_at(
+            Level::detect(),
+            Method::Sampled,
+            g(&lm, &ls),
+            g(&am, &als),
+            4096,
+            draws,
+            8,
+        );
+        assert!(outcomes.iter().all(|o| o.source == Source::Advisor));
+        let n = draws as f64;
+        for k in 0..8 {
+            let law = GridLaw::new(product_density(
+                am[k].into(),
+                asd[k].into(),
+                lm[k].into(),
+                lsd[k].into(),
+            ));
+            let m = u[k].iter().sum::<f64>() / n;
+            let v = u[k].iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
+            let se_m = (law.var / n).sqrt();
+            let se_v = ((law.m4 - law.var * law.var) / n).sqrt();
+            assert!(
+                (m - law.mean).abs() < 4.5 * se_m,
+                "dim {k}: mean {m} vs {} (se {se_m})",
+                law.mean
+            );
+            assert!(
+                (v - law.var).abs() < 4.5 * se_v,
+                "dim {k}: var {v} vs {} (se {se_v})",
+                law.var
+            );
+        }
+    }
+
+    #[test]
+    fn min_follows_the_normalised_minimum_of_the_possibilities_ks_1d() {
+        // pi~(a) = pi(a) / sup pi in action space; the law of `min` in pre-tanh space has
+        // density min(pi~_L, pi~_A)(tanh u) / cosh(u)^2. KS at alpha = 0.001 for n = 4000 is
+        // 1.95 / sqrt(4000) = 0.031.
+        let (lm, lsd, am, asd) = (0.6f64, 0.5f64, -0.2f64, 0.7f64);
+        let act_density = |m: f64, s: f64| {
+            move |u: f64| (-0.5 * ((u - m) / s).powi(2) + 2.0 * u.cosh().ln()).exp() / s
+        };
+        let (pl, pa) = (act_density(lm, lsd), act_density(am, asd));
+        let grid: Vec<f64> = (0..=180_000).map(|i| -9.0 + i as f64 * 1e-4).collect();
+        let sup_l = grid.iter().map(|&u| pl(u)).fold(0.0, f64::max);
+        let sup_a = grid.iter().map(|&u| pa(u)).fold(0.0, f64::max);
+        let law = GridLaw::new(|u| (pl(u) / sup_l).min(pa(u) / sup_a) / u.cosh().powi(2));
+        let (ls, als) = ([(lsd as f32).ln()], [(asd as f32).ln()]);
+        let (lmf, amf) = ([lm as f32], [am as f32]);
+        for level in Level::available() {
+            let (u, outcomes) = draws_at(
+                level,
+                Method::Min,
+                g(&lmf, &ls),
+                g(&amf, &als),
+                4096,
+                4000,
+                33,
+            );
+            assert!(outcomes.iter().all(|o| o.source == Source::Advisor));
+            let stat = ks(u[0].clone(), |x| law.cdf(x));
+            assert!(stat < 0.031, "{level:?}: KS {stat}");
+            // Not the product, not the advisor: both are far in KS.
+            let prod = GridLaw::new(product_density(am, asd, lm, lsd));
+            assert!(ks(u[0].clone(), |x| prod.cdf(x)) > 0.05, "{level:?}");
+        }
+    }
+
+    #[test]
+    fn kernel_levels_give_the_same_actions() {
+        // AVX-512 and AVX2 are bit-identical; the portable build (no FMA on baseline x86-64)
+        // may differ in the last bits of a score, so it is held to the same accepted index in
+        // nearly every query and to close actions.
+        let lm = [0.2f32, -0.5, 0.9];
+        let ls = [-0.5f32, -0.2, -1.0];
+        let am = [0.0f32, -0.2, 0.5];
+        let als = [-0.6f32, -0.4, -0.8];
+        let levels = Level::available();
+        for method in [Method::Sampled, Method::Min] {
+            let runs: Vec<_> = levels
+                .iter()
+                .map(|&lv| draws_at(lv, method, g(&lm, &ls), g(&am, &als), 1000, 300, 4))
+                .collect();
+            for (lv, r) in levels.iter().zip(&runs) {
+                if *lv == Level::Portable && levels.len() > 1 {
+                    let same = r.1.iter().zip(&runs[0].1).filter(|(a, b)| a == b).count();
+                    assert!(same >= 295, "{method:?}: {same} of 300 agree");
+                } else {
+                    assert_eq!(r, &runs[0], "{method:?} {lv:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn extreme_parameters_give_finite_actions_in_the_box() {
+        // Means far out (tanh saturates to exactly +-1), tiny and huge stds, and one policy
+        // so narrow that every candidate's learner z-score overflows f32 (all scores -inf: the
+        // learner decides).
+        let means = [-30.0f32, -3.0, 0.0, 2.5, 40.0];
+        let log_stds = [-20.0f32, -5.0, 0.0, 2.0, 5.0];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut scratch = Scratch::default();
+        let mut out = [0.0f32; 2];
+        for &ml in &means {
+            for &ll in &log_stds {
+                for &ma in &means {
+                    for &la in &log_stds {
+                        let (lm, ls, am, als) = ([ml, -ml], [ll, ll], [ma, 0.5], [la, la]);
+                        for method in [Method::Sampled, Method::Min] {
+                            let params = Params {
+                                method,
+                                candidates: 300,
+                                psi: 0.1,
+                            };
+                            let o = intersect(
+                                &params,
+                                g(&lm, &ls),
+                                g(&am, &als),
+                                &mut rng,
+                                &mut scratch,
+                                &mut out,
+                            );
+                            assert!(
+                                out.iter().all(|y| y.is_finite() && y.abs() <= 1.0),
+                                "{method:?} {lm:?} {ls:?} {am:?} {als:?}: {out:?} {o:?}"
+                            );
+                            match o.source {
+                                Source::Advisor => {
+                                    let i = o.accepted_index.unwrap();
+                                    assert!(i < 300 && o.examined == i + 1);
+                                }
+                                _ => assert_eq!((o.accepted_index, o.examined), (None, 300)),
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // An advisor pinned at u = 20: the executed action is exactly the box's corner.
+        let (lm, ls, am, als) = ([0.0f32], [0.0f32], [20.0f32], [-10.0f32]);
+        let o = sampled(g(&lm, &ls), g(&am, &als), 64, &mut rng, &mut scratch, &mut out[..1]);
+        assert_eq!((o.source, out[0]), (Source::Advisor, 1.0));
+        // Learner z-scores of 1e30 / 2e-9: overflow to inf for every candidate.
+        let (lm, ls, am, als) = ([0.0f32], [-20.0f32], [1e30f32], [0.0f32]);
+        let o = sampled(g(&lm, &ls), g(&am, &als), 64, &mut rng, &mut scratch, &mut out[..1]);
+        assert_eq!((o.source, o.examined), (Source::Learner, 64));
+        assert!(out[0].abs() < 1e-6);
+    }
+
+    #[test]
+    fn scratch_reuse_keeps_buffers_and_odd_sizes_work() {
+        // Candidate counts that are not multiples of the kernel's block, dimensions 1..=9, and
+        // back-to-back queries of different sizes through one Scratch.
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut scratch = Scratch::default();
+        for d in 1..=9 {
+            let lm: Vec<f32> = (0..d).map(|k| 0.1 * k as f32).collect();
+            let ls = vec![-0.5f32; d];
+            let mut out = vec![0.0; d];
+            for n in [1usize, 2, 31, 33, 257, 1000] {
+                for method in [Method::Sampled, Method::Min] {
+                    let params = Params {
+                        method,
+                        candidates: n,
+                        psi: 0.1,
+                    };
+                    let o = intersect(&params, g(&lm, &ls), g(&lm, &ls), &mut rng, &mut scratch, &mut out);
+                    assert_eq!(o.source, Source::Advisor);
+                    assert!(o.accepted_index.unwrap() < n as u32);
+                }
+            }
+        }
+        // Reaching the same size again does not grow the buffers.
+        let caps = (scratch.candidates.capacity(), scratch.score.capacity());
+        let (lm, ls) = ([0.0f32; 9], [-0.5f32; 9]);
+        let mut out = [0.0; 9];
+        sampled(g(&lm, &ls), g(&lm, &ls), 1000, &mut rng, &mut scratch, &mut out);
+        assert_eq!(caps, (scratch.candidates.capacity(), scratch.score.capacity()));
     }
 }

@@ -1,7 +1,8 @@
 //! Helpers for the end-to-end tests in `tests/`: they run the real `selftransfer` binary.
 
+use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 
 /// The binary under test: `$SELFTRANSFER_BIN` (set by `scripts/test`), else the release or
 /// debug build next to this test executable.
@@ -52,4 +53,52 @@ pub fn stdout_json(out: &Output) -> serde_json::Value {
     let text = String::from_utf8_lossy(&out.stdout);
     let line = text.lines().last().unwrap_or_default();
     serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
+}
+
+/// A service process of the binary (`advisor`, ...) listening on a loopback port; killed on
+/// drop.
+pub struct Service {
+    pub child: Child,
+    /// `host:port` it serves on.
+    pub addr: String,
+}
+
+impl Service {
+    /// Starts `selftransfer <args>` (which must include `--listen 127.0.0.1:0`) and waits for
+    /// the JSON line on stdout that says where it listens.
+    pub fn start(args: &[&str]) -> Service {
+        let mut child = Command::new(binary())
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("starting selftransfer");
+        let stdout = child.stdout.take().expect("piped stdout");
+        let mut line = String::new();
+        BufReader::new(stdout)
+            .read_line(&mut line)
+            .expect("reading the service's first line");
+        let event: serde_json::Value = serde_json::from_str(&line)
+            .unwrap_or_else(|e| panic!("selftransfer {args:?} did not start ({e}): {line:?}"));
+        assert_eq!(event["event"], "listening", "{event}");
+        let addr = event["addr"].as_str().expect("addr").to_owned();
+        Service { child, addr }
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Sends SIGKILL and waits.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        self.kill();
+    }
 }

@@ -1,0 +1,413 @@
+//! The engine: one thread owns the frozen advisor (libtorch modules are not `Sync`) and answers
+//! queued jobs in dynamic batches. It takes the first waiting job, then keeps taking jobs until
+//! the batch holds `max_batch_states` states or `max_batch_wait` has passed since that first job
+//! was queued, whichever comes first; it never waits for a fixed number of callers, and under
+//! load (jobs older than the wait) it only drains what is already queued. One forward pass of
+//! the advisor serves the whole batch; the intersections then run in parallel across states on
+//! a rayon pool. A new advisor is swapped in between batches, so no query is dropped and every
+//! answer names the version that computed it.
+
+use std::cell::RefCell;
+use std::panic::AssertUnwindSafe;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use rand::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use selftransfer_policy::AdvisorPolicy;
+use selftransfer_policy::distribution::{mode_squashed, sample_squashed};
+use selftransfer_policy::intersection::{self, Scratch, Source, SquashedGaussian};
+use tokio::sync::oneshot;
+
+use crate::metrics::Metrics;
+
+/// Batching and queueing limits of the engine.
+#[derive(Clone, Debug)]
+pub struct EngineConfig {
+    /// A batch closes once it holds this many states.
+    pub max_batch_states: usize,
+    /// ... or once its first job has waited this long.
+    pub max_batch_wait: Duration,
+    /// Jobs waiting beyond this are shed (RESOURCE_EXHAUSTED).
+    pub queue_capacity: usize,
+    /// Threads running intersections.
+    pub workers: usize,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        Self {
+            max_batch_states: 256,
+            max_batch_wait: Duration::from_micros(100),
+            queue_capacity: 1024,
+            workers: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+}
+
+/// What a job asks of the advisor. Inputs are validated before they get here.
+pub enum Query {
+    /// Intersect the learner's Gaussians (one per state) with the advisor's.
+    Intersect {
+        learner_mean: Vec<f32>,
+        learner_log_std: Vec<f32>,
+        params: intersection::Params,
+    },
+    /// `count` independent advisor actions for one observation.
+    Sample { count: usize },
+    /// The advisor's own action per state.
+    Act { deterministic: bool },
+}
+
+/// One request: `obs` holds `states x obs_dim` observations.
+pub struct Job {
+    pub obs: Vec<f32>,
+    pub query: Query,
+    /// Makes the answer reproducible; `None` draws from the engine's own stream.
+    pub seed: Option<u64>,
+    pub reply: oneshot::Sender<Answer>,
+    pub enqueued: Instant,
+}
+
+/// Per-state results, flat like the requests.
+#[derive(Debug)]
+pub enum Answer {
+    Intersect {
+        actions: Vec<f32>,
+        sources: Vec<Source>,
+        accepted_index: Vec<i32>,
+        examined: Vec<u32>,
+        version: u64,
+    },
+    Sample {
+        actions: Vec<f32>,
+        version: u64,
+    },
+    Act {
+        actions: Vec<f32>,
+        mean: Vec<f32>,
+        log_std: Vec<f32>,
+        version: u64,
+    },
+}
+
+/// A replacement advisor, parsed and checked by the caller.
+pub struct Swap {
+    pub advisor: AdvisorPolicy,
+    pub version: u64,
+    pub origin: &'static str,
+    /// Receives the version that was replaced, once the swap is done.
+    pub done: oneshot::Sender<u64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    #[error("the advisor queue is full ({capacity} requests waiting); retry with backoff")]
+    Full { capacity: usize },
+    #[error("the advisor engine has stopped")]
+    Stopped,
+}
+
+/// The cheap, cloneable side of the engine that the gRPC handlers hold.
+#[derive(Clone)]
+pub struct EngineHandle {
+    jobs: Sender<Job>,
+    swaps: Sender<Swap>,
+    version: Arc<AtomicU64>,
+    origin: Arc<std::sync::Mutex<&'static str>>,
+    capacity: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+impl EngineHandle {
+    /// Queues a job, or refuses it at once when the queue is full (load shedding).
+    pub fn submit(&self, job: Job) -> Result<(), SubmitError> {
+        self.jobs.try_send(job).map_err(|e| match e {
+            TrySendError::Full(_) => SubmitError::Full {
+                capacity: self.capacity,
+            },
+            TrySendError::Disconnected(_) => SubmitError::Stopped,
+        })
+    }
+
+    /// Hands a new advisor to the engine; it is used from the next batch on.
+    pub fn swap(&self, swap: Swap) -> Result<(), SubmitError> {
+        self.swaps.send(swap).map_err(|_| SubmitError::Stopped)
+    }
+
+    /// The version now answering queries.
+    pub fn version(&self) -> u64 {
+        self.version.load(Ordering::Acquire)
+    }
+
+    /// Where the current advisor came from ("init", "snapshot" or "torchscript").
+    pub fn origin(&self) -> &'static str {
+        *self.origin.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub fn queue_depth(&self) -> usize {
+        self.jobs.len()
+    }
+}
+
+/// Starts the engine thread with `advisor` as version `version`.
+pub fn start(
+    advisor: AdvisorPolicy,
+    version: u64,
+    origin: &'static str,
+    config: EngineConfig,
+    metrics: Arc<Metrics>,
+) -> std::io::Result<EngineHandle> {
+    let (jobs_tx, jobs_rx) = crossbeam_channel::bounded(config.queue_capacity);
+    let (swaps_tx, swaps_rx) = crossbeam_channel::unbounded();
+    let handle = EngineHandle {
+        jobs: jobs_tx,
+        swaps: swaps_tx,
+        version: Arc::new(AtomicU64::new(version)),
+        origin: Arc::new(std::sync::Mutex::new(origin)),
+        capacity: config.queue_capacity,
+        obs_dim: advisor.obs_dim(),
+        act_dim: advisor.act_dim(),
+    };
+    metrics.advisor_version.set(version as i64);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.workers.max(1))
+        .thread_name(|i| format!("advisor-worker-{i}"))
+        .build()
+        .map_err(std::io::Error::other)?;
+    let mut engine = Engine {
+        advisor,
+        version: handle.version.clone(),
+        origin: handle.origin.clone(),
+        config,
+        metrics,
+        pool,
+        seeds: ChaCha8Rng::from_os_rng(),
+        obs: Vec::new(),
+        mean: Vec::new(),
+        log_std: Vec::new(),
+    };
+    std::thread::Builder::new()
+        .name("advisor-engine".into())
+        .spawn(move || engine.run(jobs_rx, swaps_rx))?;
+    Ok(handle)
+}
+
+struct Engine {
+    advisor: AdvisorPolicy,
+    version: Arc<AtomicU64>,
+    origin: Arc<std::sync::Mutex<&'static str>>,
+    config: EngineConfig,
+    metrics: Arc<Metrics>,
+    pool: rayon::ThreadPool,
+    /// Seeds for jobs that bring none.
+    seeds: ChaCha8Rng,
+    /// The batch's stacked observations and the advisor's Gaussians for them (reused).
+    obs: Vec<f32>,
+    mean: Vec<f32>,
+    log_std: Vec<f32>,
+}
+
+impl Engine {
+    fn run(&mut self, jobs: Receiver<Job>, swaps: Receiver<Swap>) {
+        let mut batch: Vec<Job> = Vec::new();
+        loop {
+            crossbeam_channel::select! {
+                recv(swaps) -> swap => match swap {
+                    Ok(swap) => self.apply(swap),
+                    Err(_) => return,
+                },
+                recv(jobs) -> job => match job {
+                    Ok(job) => {
+                        batch.push(job);
+                        self.fill(&jobs, &mut batch);
+                        while let Ok(swap) = swaps.try_recv() {
+                            self.apply(swap);
+                        }
+                        self.metrics.queue_depth.set(jobs.len() as i64);
+                        self.answer(&mut batch);
+                    }
+                    Err(_) => return,
+                },
+            }
+        }
+    }
+
+    /// Adds queued jobs to `batch` until the size or the time limit is reached.
+    fn fill(&self, jobs: &Receiver<Job>, batch: &mut Vec<Job>) {
+        let deadline = batch[0].enqueued + self.config.max_batch_wait;
+        let mut states: usize = batch.iter().map(|j| self.states_of(j)).sum();
+        while states < self.config.max_batch_states {
+            let next = match deadline.checked_duration_since(Instant::now()) {
+                Some(left) => jobs.recv_timeout(left),
+                None => jobs.try_recv().map_err(|_| RecvTimeoutError::Timeout),
+            };
+            match next {
+                Ok(job) => {
+                    states += self.states_of(&job);
+                    batch.push(job);
+                }
+                Err(_) => break,
+            }
+        }
+    }
+
+    fn states_of(&self, job: &Job) -> usize {
+        job.obs.len() / self.advisor.obs_dim()
+    }
+
+    fn apply(&mut self, swap: Swap) {
+        let previous = self.version.load(Ordering::Acquire);
+        self.advisor = swap.advisor;
+        self.version.store(swap.version, Ordering::Release);
+        *self.origin.lock().unwrap_or_else(|e| e.into_inner()) = swap.origin;
+        self.metrics.advisor_version.set(swap.version as i64);
+        self.metrics.swaps.inc();
+        tracing::info!(previous, version = swap.version, "advisor swapped");
+        let _ = swap.done.send(previous);
+    }
+
+    /// Answers every job of the batch. A panic (a bug, or a TorchScript module misbehaving)
+    /// fails this batch only: its callers get INTERNAL and the engine keeps serving.
+    fn answer(&mut self, batch: &mut Vec<Job>) {
+        let states: usize = batch.iter().map(|j| self.states_of(j)).sum();
+        self.metrics.batch_states.observe(states as f64);
+        self.metrics.batch_jobs.observe(batch.len() as f64);
+        let result = std::panic::catch_unwind(AssertUnwindSafe(|| self.compute(batch)));
+        match result {
+            Ok(answers) => {
+                for (job, answer) in batch.drain(..).zip(answers) {
+                    let _ = job.reply.send(answer);
+                }
+            }
+            Err(_) => {
+                tracing::error!(jobs = batch.len(), "advisor engine panicked on a batch");
+                batch.clear(); // dropping the reply senders tells the callers
+            }
+        }
+    }
+
+    fn compute(&mut self, batch: &[Job]) -> Vec<Answer> {
+        let d = self.advisor.act_dim();
+        self.obs.clear();
+        for job in batch {
+            self.obs.extend_from_slice(&job.obs);
+        }
+        let states = self.obs.len() / self.advisor.obs_dim();
+        self.mean.resize(states * d, 0.0);
+        self.log_std.resize(states * d, 0.0);
+        self.advisor
+            .gaussian_params(&self.obs, &mut self.mean, &mut self.log_std);
+        let version = self.version.load(Ordering::Acquire);
+        let seeds: Vec<u64> = batch
+            .iter()
+            .map(|j| j.seed.unwrap_or_else(|| self.seeds.next_u64()))
+            .collect();
+        let mut spans = Vec::with_capacity(batch.len());
+        let mut offset = 0;
+        for job in batch {
+            let n = self.states_of(job);
+            spans.push(offset * d..(offset + n) * d);
+            offset += n;
+        }
+        let (mean, log_std) = (&self.mean, &self.log_std);
+        // Jobs and, within each, states run in parallel: a batch of 64 one-state requests
+        // spreads over the workers as well as one 64-state request does.
+        self.pool.install(|| {
+            batch
+                .par_iter()
+                .zip(seeds)
+                .zip(spans)
+                .map(|((job, seed), span)| {
+                    let advisor = (&mean[span.clone()], &log_std[span]);
+                    answer_job(job, advisor, d, seed, version)
+                })
+                .collect()
+        })
+    }
+}
+
+/// A generator per state, derived from the job's seed, so answers do not depend on how jobs
+/// were batched or on which worker ran them.
+fn state_rng(seed: u64, state: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(state as u64);
+    rng
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+fn answer_job(job: &Job, advisor: (&[f32], &[f32]), d: usize, seed: u64, version: u64) -> Answer {
+    let (advisor_mean, advisor_log_std) = advisor;
+    let states = advisor_mean.len() / d;
+    match &job.query {
+        Query::Intersect {
+            learner_mean,
+            learner_log_std,
+            params,
+        } => {
+            let mut actions = vec![0.0; states * d];
+            let outcomes: Vec<intersection::Outcome> = actions
+                .par_chunks_mut(d)
+                .enumerate()
+                .map(|(i, out)| {
+                    let s = i * d..(i + 1) * d;
+                    let learner = SquashedGaussian {
+                        mean: &learner_mean[s.clone()],
+                        log_std: &learner_log_std[s.clone()],
+                    };
+                    let advisor = SquashedGaussian {
+                        mean: &advisor_mean[s.clone()],
+                        log_std: &advisor_log_std[s],
+                    };
+                    let mut rng = state_rng(seed, i);
+                    SCRATCH.with_borrow_mut(|scratch| {
+                        intersection::intersect(params, learner, advisor, &mut rng, scratch, out)
+                    })
+                })
+                .collect();
+            Answer::Intersect {
+                actions,
+                sources: outcomes.iter().map(|o| o.source).collect(),
+                accepted_index: outcomes
+                    .iter()
+                    .map(|o| o.accepted_index.map_or(-1, |i| i as i32))
+                    .collect(),
+                examined: outcomes.iter().map(|o| o.examined).collect(),
+                version,
+            }
+        }
+        Query::Sample { count } => {
+            let mut actions = vec![0.0; count * d];
+            let mut rng = state_rng(seed, 0);
+            for out in actions.chunks_exact_mut(d) {
+                sample_squashed(advisor_mean, advisor_log_std, &mut rng, out);
+            }
+            Answer::Sample { actions, version }
+        }
+        Query::Act { deterministic } => {
+            let mut actions = vec![0.0; states * d];
+            for (i, out) in actions.chunks_exact_mut(d).enumerate() {
+                let s = i * d..(i + 1) * d;
+                if *deterministic {
+                    mode_squashed(&advisor_mean[s], out);
+                } else {
+                    let mut rng = state_rng(seed, i);
+                    sample_squashed(&advisor_mean[s.clone()], &advisor_log_std[s], &mut rng, out);
+                }
+            }
+            Answer::Act {
+                actions,
+                mean: advisor_mean.to_vec(),
+                log_std: advisor_log_std.to_vec(),
+                version,
+            }
+        }
+    }
+}

@@ -1,0 +1,140 @@
+//! Assembles and runs the advisor server: the engine, the gRPC service with health and
+//! reflection, and the metrics endpoint.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use selftransfer_policy::{ActionScale, ActorConfig, AdvisorPolicy, GaussianActor};
+use selftransfer_proto::v1::advisor_service_server::AdvisorServiceServer;
+use tch::Device;
+use tonic::transport::server::TcpIncoming;
+
+use crate::engine::{self, EngineConfig};
+use crate::metrics::{self, Metrics};
+use crate::service::AdvisorServer;
+use crate::validate::Limits;
+
+/// Everything `selftransfer advisor` configures.
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    /// The environment whose observations and actions the advisor maps.
+    pub env: String,
+    /// A snapshot or TorchScript file; `None` serves a freshly initialised actor (version 0).
+    pub advisor: Option<PathBuf>,
+    /// Seeds the fresh actor.
+    pub seed: u64,
+    /// The version of the advisor the server starts with.
+    pub version: u64,
+    pub engine: EngineConfig,
+    pub limits: Limits,
+    pub admin_token: Option<String>,
+    pub device: Device,
+    /// Where to serve `/metrics`; `None`: no metrics endpoint.
+    pub metrics_addr: Option<SocketAddr>,
+}
+
+impl ServerConfig {
+    pub fn new(env: &str) -> Self {
+        Self {
+            env: env.to_owned(),
+            advisor: None,
+            seed: 0,
+            version: 0,
+            engine: EngineConfig::default(),
+            limits: Limits::default(),
+            admin_token: None,
+            device: Device::Cpu,
+            metrics_addr: None,
+        }
+    }
+}
+
+/// Builds the service (loads or initialises the advisor and starts the engine).
+pub fn build(config: &ServerConfig, metrics: Arc<Metrics>) -> Result<AdvisorServer> {
+    let spec = selftransfer_envs::make(&config.env)?.spec().clone();
+    let (obs_dim, act_dim) = (spec.obs_dim(), spec.act_dim());
+    let (advisor, origin) = match &config.advisor {
+        Some(path) => {
+            let advisor = AdvisorPolicy::load(path, obs_dim, config.device)
+                .with_context(|| format!("loading the advisor from {}", path.display()))?;
+            let origin = match advisor {
+                AdvisorPolicy::Native(_) => "snapshot",
+                AdvisorPolicy::TorchScript { .. } => "torchscript",
+            };
+            (advisor, origin)
+        }
+        None => {
+            let scale = ActionScale::new(
+                spec.action_space.low.clone(),
+                spec.action_space.high.clone(),
+            );
+            let actor = selftransfer_policy::with_torch_seed(config.seed, || {
+                GaussianActor::new(ActorConfig::new(obs_dim, act_dim, scale), config.device)
+            });
+            (AdvisorPolicy::Native(actor), "init")
+        }
+    };
+    anyhow::ensure!(
+        advisor.act_dim() == act_dim,
+        "the advisor acts in {} dimensions, {} in {act_dim}",
+        advisor.act_dim(),
+        spec.name
+    );
+    let engine = engine::start(
+        advisor,
+        config.version,
+        origin,
+        config.engine.clone(),
+        metrics.clone(),
+    )?;
+    Ok(AdvisorServer::new(
+        engine,
+        spec,
+        config.limits.clone(),
+        config.admin_token.clone(),
+        metrics,
+        config.device,
+    ))
+}
+
+/// Serves the advisor on `listener` until `shutdown` resolves.
+pub async fn serve(
+    config: ServerConfig,
+    listener: tokio::net::TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    let metrics = Arc::new(Metrics::default());
+    let service = build(&config, metrics.clone())?;
+    if let Some(addr) = config.metrics_addr {
+        let listener = metrics::bind(addr)
+            .await
+            .context("binding the metrics address")?;
+        tokio::spawn(metrics::serve(listener, metrics.clone()));
+    }
+    let (health_reporter, health) = tonic_health::server::health_reporter();
+    health_reporter
+        .set_serving::<AdvisorServiceServer<AdvisorServer>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(selftransfer_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .context("building the reflection service")?;
+    let max = config.limits.max_message_bytes;
+    let advisor = AdvisorServiceServer::new(service)
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection)
+        .add_service(advisor)
+        .serve_with_incoming_shutdown(
+            TcpIncoming::from(listener).with_nodelay(Some(true)),
+            shutdown,
+        )
+        .await
+        .context("serving gRPC")
+}

@@ -1,0 +1,183 @@
+//! `selftransfer bench advisor`: a load generator over real gRPC. Without `--addr` it starts a
+//! real advisor server on a loopback port in this process, serving a freshly initialised
+//! advisor for the env, so the numbers include the load generator's own CPU use.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use selftransfer_advisor::{AdvisorClient, ServerConfig};
+use selftransfer_proto::v1 as pb;
+use serde::Serialize;
+use tonic::transport::Endpoint;
+
+pub struct AdvisorBench {
+    pub addr: Option<String>,
+    pub env: String,
+    pub concurrency: Vec<usize>,
+    pub states_per_request: Vec<usize>,
+    pub seconds: f64,
+    pub candidates: u32,
+    pub method: pb::IntersectionMethod,
+}
+
+#[derive(Serialize)]
+struct CaseResult {
+    env: String,
+    server: String,
+    method: &'static str,
+    candidates: u32,
+    act_dim: u32,
+    concurrency: usize,
+    states_per_request: usize,
+    seconds: f64,
+    requests: u64,
+    qps: f64,
+    states_per_sec: f64,
+    p50_us: u64,
+    p99_us: u64,
+    errors: u64,
+}
+
+pub fn run(b: &AdvisorBench) -> Result<Vec<String>> {
+    tch::set_num_threads(1);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let (addr, server) = match &b.addr {
+            Some(addr) => (addr.clone(), "remote"),
+            None => {
+                let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+                let addr = listener.local_addr()?.to_string();
+                let config = ServerConfig::new(&b.env);
+                tokio::spawn(async move {
+                    if let Err(e) =
+                        selftransfer_advisor::serve(config, listener, std::future::pending()).await
+                    {
+                        tracing::error!("advisor server failed: {e:#}");
+                    }
+                });
+                (addr, "in-process")
+            }
+        };
+        let info = connect_with_patience(&addr).await?.info().await?;
+        let mut lines = Vec::new();
+        for &states in &b.states_per_request {
+            for &concurrency in &b.concurrency {
+                let result =
+                    case(b, &addr, server, &info, concurrency.max(1), states.max(1)).await?;
+                lines.push(serde_json::to_string(&result)?);
+            }
+        }
+        Ok(lines)
+    })
+}
+
+/// The in-process server needs a moment to start listening.
+async fn connect_with_patience(addr: &str) -> Result<AdvisorClient> {
+    let mut last = None;
+    for _ in 0..50 {
+        match AdvisorClient::connect(addr).await {
+            Ok(c) => return Ok(c),
+            Err(e) => last = Some(e),
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    Err(last.expect("at least one attempt")).context("connecting to the advisor")
+}
+
+async fn case(
+    b: &AdvisorBench,
+    addr: &str,
+    server: &str,
+    info: &pb::InfoResponse,
+    concurrency: usize,
+    states: usize,
+) -> Result<CaseResult> {
+    let (obs_dim, act_dim) = (info.obs_dim as usize, info.act_dim as usize);
+    // HTTP/2 multiplexes many calls on one connection; a few connections spread the load over
+    // the server's I/O threads.
+    let uri = format!("http://{addr}");
+    let mut channels = Vec::new();
+    for _ in 0..concurrency.min(4) {
+        channels.push(
+            Endpoint::from_shared(uri.clone())?
+                .tcp_nodelay(true)
+                .connect()
+                .await?,
+        );
+    }
+    let run_for = |seconds: f64| {
+        let deadline = Instant::now() + Duration::from_secs_f64(seconds);
+        let tasks: Vec<_> = (0..concurrency)
+            .map(|task| {
+                let mut client = pb::advisor_service_client::AdvisorServiceClient::new(
+                    channels[task % channels.len()].clone(),
+                );
+                let (method, candidates) = (b.method as i32, b.candidates);
+                tokio::spawn(async move {
+                    let mut rng = rand::rngs::SmallRng::seed_from_u64(task as u64);
+                    let (mut latencies_us, mut errors) = (Vec::new(), 0u64);
+                    while Instant::now() < deadline {
+                        let request = pb::IntersectRequest {
+                            observations: (0..states * obs_dim)
+                                .map(|_| rng.random_range(-1.0..1.0))
+                                .collect(),
+                            learner_mean: (0..states * act_dim)
+                                .map(|_| rng.random_range(-0.5..0.5))
+                                .collect(),
+                            learner_log_std: vec![-1.0; states * act_dim],
+                            method,
+                            candidates: Some(candidates),
+                            ..Default::default()
+                        };
+                        let start = Instant::now();
+                        match client.intersect(request).await {
+                            Ok(_) => latencies_us.push(start.elapsed().as_micros() as u64),
+                            Err(_) => errors += 1,
+                        }
+                    }
+                    (latencies_us, errors)
+                })
+            })
+            .collect();
+        async move {
+            let start = Instant::now();
+            let mut latencies = Vec::new();
+            let mut errors = 0;
+            for t in tasks {
+                let (l, e) = t.await.expect("load task");
+                latencies.extend(l);
+                errors += e;
+            }
+            (latencies, errors, start.elapsed().as_secs_f64())
+        }
+    };
+    run_for(0.3).await; // warm up connections, threads and caches
+    let (mut latencies, errors, elapsed) = run_for(b.seconds).await;
+    latencies.sort_unstable();
+    let quantile = |q: f64| -> u64 {
+        if latencies.is_empty() {
+            return 0;
+        }
+        latencies[((latencies.len() - 1) as f64 * q).round() as usize]
+    };
+    let requests = latencies.len() as u64;
+    Ok(CaseResult {
+        env: b.env.clone(),
+        server: server.to_owned(),
+        method: b.method.as_str_name(),
+        candidates: b.candidates,
+        act_dim: act_dim as u32,
+        concurrency,
+        states_per_request: states,
+        seconds: elapsed,
+        requests,
+        qps: requests as f64 / elapsed,
+        states_per_sec: (requests as usize * states) as f64 / elapsed,
+        p50_us: quantile(0.5),
+        p99_us: quantile(0.99),
+        errors,
+    })
+}

@@ -1,0 +1,737 @@
+//! The simulation and MDP shared by the four locomotion tasks: pybullet's `WalkerBaseBulletEnv`
+//! (../shared/specs/locomotion.md §1) on a rapier3d multibody
+//! (../shared/specs/rapier_notes.md).
+//!
+//! The world is built once. A reset restores a snapshot of the freshly built world into the same
+//! containers (no rebuild) and then applies the joint noise, so the same seed and actions give
+//! bit-identical trajectories. Stepping reuses every buffer of the environment.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::glamx::EulerRot;
+use rapier3d::na::Unit;
+use rapier3d::prelude::*;
+
+use super::reward::{self, RewardTerms};
+use super::robot::{Robot, Root, Shape};
+use crate::{BoxSpace, Env, EnvSpec, Primitive, Scene, StepOutcome};
+
+/// Gravity, m/s² along −z (spec §1.1).
+pub const GRAVITY: f32 = 9.8;
+/// Control step (spec §1.1). Rapier integrates it as the substeps of one `step` (rapier notes
+/// §6, §8 lever 1), with the torque held over all of them (spec §1.4); `Robot::substeps` says
+/// how many.
+pub const CONTROL_DT: f32 = 0.0165;
+/// Friction of the ground plane; the robot's coefficient multiplies it (spec §1.1, §6.7).
+pub const GROUND_FRICTION: f32 = 0.8;
+/// Bullet's default per-link drag: force = −m·v·(c + c·|v|), torque likewise (spec §1.1).
+pub const LINK_DRAG: f32 = 0.04;
+/// Observations are clipped to ±5 (spec §1.6 item 7).
+pub const OBS_CLIP: f32 = 5.0;
+/// A foot counts as touching when a contact point lies within this distance of the floor
+/// (pybullet counted points from −8 mm to +9 mm apart; spec §1.7 item 6, rapier notes §5).
+pub const CONTACT_DISTANCE: f32 = 0.01;
+/// Reset noise on every actuated joint: U(−0.1, 0.1) rad, zero velocity (spec §1.5).
+pub const RESET_NOISE: f32 = 0.1;
+/// Joint-limit violations shallower than this are pushed back; deeper ones only stop getting
+/// deeper (pybullet's split-impulse threshold, spec §6.3).
+pub const LIMIT_RESTORE_DEPTH: f32 = 0.04;
+/// pybullet's error reduction per 0.0165/4 s sub-step for shallow limit violations (spec §6.3).
+pub const LIMIT_RESTORE_ERP: f32 = 0.2;
+const PYBULLET_SUBSTEP: f32 = CONTROL_DT / 4.0;
+
+const ROBOT_GROUP: Group = Group::GROUP_1;
+const GROUND_GROUP: Group = Group::GROUP_2;
+
+/// Every container rapier steps, cloned as a whole to reset (rapier notes §7).
+#[derive(Clone)]
+struct World {
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    islands: IslandManager,
+    broad_phase: BroadPhaseBvh,
+    narrow_phase: NarrowPhase,
+    ccd_solver: CCDSolver,
+    soft_bodies: SoftBodySet,
+}
+
+/// A robot link as simulated: its body and what the drag needs.
+struct LinkBody {
+    handle: RigidBodyHandle,
+    /// Link index inside the multibody.
+    link_id: usize,
+    mass: f32,
+    /// Principal inertia and the rotation of its principal frame relative to the body.
+    inertia: Vector,
+    inertia_frame: Rotation,
+}
+
+/// How a joint limit currently treats a violation (spec §6.3, rapier notes §2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum LimitMode {
+    /// Within the limits or shallowly past them: the violation is pushed back.
+    Restoring,
+    /// Deeply past a limit: the joint may not go deeper, but is not pushed back.
+    Sticking,
+}
+
+/// An actuated hinge as simulated.
+struct Joint {
+    child: RigidBodyHandle,
+    parent: RigidBodyHandle,
+    /// Link index inside the multibody.
+    link_id: usize,
+    /// The hinge axis in the parent body's frame (= its world direction at the zero pose).
+    axis: Vector,
+    range: [f32; 2],
+    max_torque: f32,
+    limit_mode: LimitMode,
+}
+
+/// One of the four locomotion environments (no time limit; the registry wraps it).
+pub struct Walker {
+    spec: EnvSpec,
+    robot: Robot,
+    pipeline: PhysicsPipeline,
+    params: IntegrationParameters,
+    world: World,
+    /// The world as built, restored at every reset.
+    initial_world: World,
+    links: Vec<LinkBody>,
+    joints: Vec<Joint>,
+    /// The joint attaching the torso: any joint names the whole multibody.
+    torso_joint: MultibodyJointHandle,
+    ground: ColliderHandle,
+    /// One collider per contact link, in observation order.
+    contact_colliders: Vec<ColliderHandle>,
+    /// Contact flags of the end of the previous step: what the observation shows (spec §6.2).
+    feet_contact: Vec<f32>,
+    /// Scaled joint positions p_i and speeds s_i = 0.1·q̇_i of the current state.
+    joint_positions: Vec<f32>,
+    joint_speeds: Vec<f32>,
+    initial_z: f32,
+    potential: f64,
+    last_terms: RewardTerms,
+    rng: ChaCha8Rng,
+}
+
+/// The torso state that the observation and the reward are computed from.
+struct TorsoState {
+    z: f32,
+    roll: f32,
+    pitch: f32,
+    yaw: f32,
+    body_xy: [f64; 2],
+}
+
+impl Walker {
+    pub(crate) fn new(robot: Robot) -> Self {
+        let act_dim = robot.num_joints();
+        let spec = EnvSpec {
+            name: robot.name,
+            // pybullet declares (−inf, inf) but clips to ±5; we declare the bounds that hold.
+            observation_space: BoxSpace::symmetric(robot.obs_dim(), OBS_CLIP),
+            action_space: BoxSpace::symmetric(act_dim, 1.0),
+            max_episode_steps: super::MAX_EPISODE_STEPS,
+        };
+        let params = IntegrationParameters {
+            dt: CONTROL_DT,
+            num_solver_iterations: robot.substeps,
+            ..IntegrationParameters::default()
+        };
+        let Built {
+            world,
+            links,
+            joints,
+            torso_joint,
+            ground,
+            contact_colliders,
+        } = build_world(&robot);
+        let mut walker = Self {
+            spec,
+            pipeline: PhysicsPipeline::new(),
+            params,
+            initial_world: world.clone(),
+            world,
+            links,
+            joints,
+            torso_joint,
+            ground,
+            contact_colliders,
+            feet_contact: vec![0.0; robot.contact_links.len()],
+            joint_positions: vec![0.0; act_dim],
+            joint_speeds: vec![0.0; act_dim],
+            initial_z: 0.0,
+            potential: 0.0,
+            last_terms: RewardTerms::default(),
+            rng: ChaCha8Rng::seed_from_u64(0),
+            robot,
+        };
+        let mut obs = vec![0.0; walker.spec.obs_dim()];
+        walker.reset(Some(0), &mut obs);
+        walker
+    }
+
+    /// The terms of the last step's reward.
+    pub fn reward_terms(&self) -> RewardTerms {
+        self.last_terms
+    }
+
+    /// Torso COM in world coordinates.
+    pub fn torso_position(&self) -> [f32; 3] {
+        self.world.bodies[self.links[0].handle]
+            .center_of_mass()
+            .into()
+    }
+
+    /// The whole robot's centre of mass in world coordinates.
+    pub fn center_of_mass(&self) -> [f32; 3] {
+        let (weighted, mass) = self.links.iter().fold((Vector::ZERO, 0.0), |(sum, m), l| {
+            let body = &self.world.bodies[l.handle];
+            (sum + body.center_of_mass() * l.mass, m + l.mass)
+        });
+        (weighted / mass).into()
+    }
+
+    /// World linear velocity of the torso COM.
+    pub fn torso_velocity(&self) -> [f32; 3] {
+        let (mb, _) = self.multibody();
+        link_velocity(mb, self.links[0].link_id).0.into()
+    }
+
+    /// Joint angles q_i in rad, in action order.
+    pub fn joint_angles(&self) -> Vec<f32> {
+        let (mb, _) = self.multibody();
+        self.joints
+            .iter()
+            .map(|j| hinge_angle(mb, j.link_id))
+            .collect()
+    }
+
+    /// Rapier substeps per control step.
+    pub fn substeps(&self) -> usize {
+        self.robot.substeps
+    }
+
+    /// Joint ranges `[lo, hi]` in rad, in action order.
+    pub fn joint_ranges(&self) -> Vec<[f32; 2]> {
+        self.joints.iter().map(|j| j.range).collect()
+    }
+
+    /// The contact flags the next observation will show (those of the last step).
+    pub fn contacts(&self) -> &[f32] {
+        &self.feet_contact
+    }
+
+    /// Total simulated robot mass, kg.
+    pub fn total_mass(&self) -> f32 {
+        self.links
+            .iter()
+            .map(|l| self.world.bodies[l.handle].mass())
+            .sum()
+    }
+
+    /// Moves the torso by `offset` (world) and tilts it by `pitch` rad about +y, keeping the
+    /// joint angles; the next step's reward and termination see the new pose. For tests of the
+    /// alive rules on constructed states.
+    pub fn displace_torso(&mut self, offset: [f32; 3], pitch: f32) {
+        let torso = self.links[0].handle;
+        let com = self.world.bodies[torso].center_of_mass();
+        let pose = *self.world.bodies[torso].position();
+        let tilt = Rotation::from_axis_angle(Vector::Y, pitch);
+        // Rotate about the COM, then translate.
+        let new_pose = Pose::from_translation(com + Vector::from(offset))
+            * Pose::from_rotation(tilt)
+            * Pose::from_translation(-com)
+            * pose;
+        let World {
+            bodies,
+            multibody_joints,
+            ..
+        } = &mut self.world;
+        let (mb, link_id) = multibody_joints
+            .get_mut(self.torso_joint)
+            .expect("the torso is in the multibody");
+        match self.robot.root {
+            Root::Floating => {
+                bodies[torso].set_position(new_pose, false);
+                mb.forward_kinematics(bodies, true);
+            }
+            Root::Planar => {
+                // The planar root's coordinates are x, z and the pitch about the torso COM.
+                let root = &mut mb.link_mut(link_id).unwrap().joint;
+                root.apply_displacement(&[offset[0], offset[2], pitch]);
+                mb.forward_kinematics(bodies, false);
+            }
+        }
+        mb.update_rigid_bodies(bodies, true);
+    }
+
+    fn multibody(&self) -> (&Multibody, usize) {
+        self.world
+            .multibody_joints
+            .get(self.torso_joint)
+            .expect("the torso is in the multibody")
+    }
+
+    /// Drag on every link, then the joint torques as equal and opposite body torques
+    /// (rapier notes §3 A). User forces persist in rapier, so they are rewritten every step.
+    fn apply_forces(&mut self, action: &[f32]) {
+        let World {
+            bodies,
+            multibody_joints,
+            ..
+        } = &mut self.world;
+        let (mb, _) = multibody_joints
+            .get(self.torso_joint)
+            .expect("the torso is in the multibody");
+        for link in &self.links {
+            let body = &mut bodies[link.handle];
+            body.reset_forces(false);
+            body.reset_torques(false);
+            let (v, w) = link_velocity(mb, link.link_id);
+            let frame = *body.rotation() * link.inertia_frame;
+            let inertia_w = frame * (link.inertia * (frame.inverse() * w));
+            body.add_force(-link.mass * v * (LINK_DRAG + LINK_DRAG * v.length()), false);
+            body.add_torque(-inertia_w * (LINK_DRAG + LINK_DRAG * w.length()), false);
+        }
+        for (joint, &a) in self.joints.iter().zip(action) {
+            let torque = joint.max_torque * a.clamp(-1.0, 1.0);
+            let axis = *bodies[joint.parent].rotation() * joint.axis;
+            bodies[joint.child].add_torque(axis * torque, false);
+            bodies[joint.parent].add_torque(-axis * torque, false);
+        }
+    }
+
+    /// Switches each joint limit between pushing back and sticking, by the depth of its
+    /// violation at the start of the step (spec §6.3 option (b); rapier notes §2).
+    fn update_limit_modes(&mut self) {
+        let restoring = restoring_limit_softness(CONTROL_DT / self.robot.substeps as f32);
+        let (mb, _) = self
+            .world
+            .multibody_joints
+            .get_mut(self.torso_joint)
+            .expect("the torso is in the multibody");
+        for joint in &mut self.joints {
+            let q = hinge_angle(mb, joint.link_id);
+            let depth = (q - joint.range[1]).max(joint.range[0] - q);
+            let mode = if depth < LIMIT_RESTORE_DEPTH || std::env::var("TMP_SNAP").is_ok() {
+                LimitMode::Restoring
+            } else {
+                LimitMode::Sticking
+            };
+            if mode != joint.limit_mode {
+                joint.limit_mode = mode;
+                mb.link_mut(joint.link_id).unwrap().joint.data.softness = match mode {
+                    LimitMode::Restoring => restoring,
+                    LimitMode::Sticking => STICKING_LIMIT_SOFTNESS,
+                };
+            }
+        }
+    }
+
+    /// Reads p_i and s_i into the joint buffers (spec §1.6 item 1).
+    fn read_joints(&mut self) {
+        let (mb, _) = self
+            .world
+            .multibody_joints
+            .get(self.torso_joint)
+            .expect("the torso is in the multibody");
+        let velocities = mb.generalized_velocity();
+        for (i, joint) in self.joints.iter().enumerate() {
+            let q = hinge_angle(mb, joint.link_id);
+            let [lo, hi] = joint.range;
+            self.joint_positions[i] = 2.0 * (q - 0.5 * (lo + hi)) / (hi - lo);
+            let link = mb.link(joint.link_id).unwrap();
+            self.joint_speeds[i] = 0.1 * velocities[link.assembly_id()];
+        }
+    }
+
+    fn torso_state(&self) -> TorsoState {
+        let bodies = &self.world.bodies;
+        let torso = &bodies[self.links[0].handle];
+        // pybullet's getEulerFromQuaternion: R = Rz(yaw)·Ry(pitch)·Rx(roll) (spec §1.6 item 3).
+        let (yaw, pitch, roll) = torso.rotation().to_euler(EulerRot::ZYX);
+        // body_x, body_y: the mean over the N parts and the floor at the origin (spec §6.1).
+        let mut sum = [0.0f64; 2];
+        for part in &self.robot.parts {
+            let body = &bodies[self.links[part.link].handle];
+            let p = *body.position() * Vector::from(part.point);
+            sum[0] += f64::from(p.x);
+            sum[1] += f64::from(p.y);
+        }
+        let n = (self.robot.parts.len() + 1) as f64;
+        TorsoState {
+            z: torso.center_of_mass().z,
+            roll,
+            pitch,
+            yaw,
+            body_xy: [sum[0] / n, sum[1] / n],
+        }
+    }
+
+    /// Writes the observation of the current state (spec §1.6) from the joint buffers and the
+    /// one-step-old contact flags.
+    fn write_observation(&self, torso_state: &TorsoState, obs: &mut [f32]) {
+        let yaw = torso_state.yaw;
+        let [bx, by] = torso_state.body_xy;
+        let target_angle = (reward::WALK_TARGET[1] - by).atan2(reward::WALK_TARGET[0] - bx) as f32;
+        let angle_to_target = target_angle - yaw;
+        let v = Vector::from(self.torso_velocity());
+        let (sin_yaw, cos_yaw) = yaw.sin_cos();
+        let forward = cos_yaw * v.x + sin_yaw * v.y;
+        let lateral = -sin_yaw * v.x + cos_yaw * v.y;
+        let more = [
+            torso_state.z - self.initial_z,
+            angle_to_target.sin(),
+            angle_to_target.cos(),
+            0.3 * forward,
+            0.3 * lateral,
+            0.3 * v.z,
+            torso_state.roll,
+            torso_state.pitch,
+        ];
+        obs[..8].copy_from_slice(&more);
+        for (i, (p, s)) in self
+            .joint_positions
+            .iter()
+            .zip(&self.joint_speeds)
+            .enumerate()
+        {
+            obs[8 + 2 * i] = *p;
+            obs[9 + 2 * i] = *s;
+        }
+        let contacts_at = 8 + 2 * self.joints.len();
+        obs[contacts_at..].copy_from_slice(&self.feet_contact);
+        for x in obs.iter_mut() {
+            *x = x.clamp(-OBS_CLIP, OBS_CLIP);
+        }
+    }
+
+    /// Refreshes the contact flags from the narrow phase (spec §1.7 item 6).
+    fn update_contacts(&mut self) {
+        let narrow_phase = &self.world.narrow_phase;
+        for (flag, &collider) in self.feet_contact.iter_mut().zip(&self.contact_colliders) {
+            let touching = narrow_phase
+                .contact_pair(collider, self.ground)
+                .is_some_and(|pair| {
+                    pair.manifolds()
+                        .iter()
+                        .flat_map(|m| &m.points)
+                        .any(|p| p.dist <= CONTACT_DISTANCE)
+                });
+            *flag = if touching { 1.0 } else { 0.0 };
+        }
+    }
+}
+
+/// No positional push-back: the limit row only stops the joint going deeper.
+const STICKING_LIMIT_SOFTNESS: SpringCoefficients<f32> = SpringCoefficients {
+    natural_frequency: 0.0,
+    damping_ratio: 1.0,
+};
+
+/// A limit softness that pushes a shallow violation back at pybullet's rate (ERP 0.2 per
+/// pybullet sub-step, so a proportionally larger ERP per longer rapier substep). Rapier's
+/// ERP = dt·ω/(dt·ω + 2ζ); a large ζ keeps its compliance (CFM) small.
+fn restoring_limit_softness(substep_dt: f32) -> SpringCoefficients<f32> {
+    let damping_ratio = 10.0;
+    let erp = (LIMIT_RESTORE_ERP * substep_dt / PYBULLET_SUBSTEP).min(0.9);
+    let dt_omega = 2.0 * damping_ratio * erp / (1.0 - erp);
+    SpringCoefficients {
+        natural_frequency: dt_omega / substep_dt / std::f32::consts::TAU,
+        damping_ratio,
+    }
+}
+
+/// Linear (COM) and angular velocity of a multibody link, from the generalized velocity: rapier
+/// leaves the link bodies' own velocities one substep behind.
+fn link_velocity(mb: &Multibody, link_id: usize) -> (Vector, Vector) {
+    let v = mb.body_jacobian(link_id) * mb.generalized_velocity();
+    (Vector::new(v[0], v[1], v[2]), Vector::new(v[3], v[4], v[5]))
+}
+
+/// The angle of a revolute link's joint (its free DoF is the joint frame's angular x).
+fn hinge_angle(mb: &Multibody, link_id: usize) -> f32 {
+    mb.link(link_id).unwrap().joint().coords()[3]
+}
+
+struct Built {
+    world: World,
+    links: Vec<LinkBody>,
+    joints: Vec<Joint>,
+    torso_joint: MultibodyJointHandle,
+    ground: ColliderHandle,
+    contact_colliders: Vec<ColliderHandle>,
+}
+
+/// Builds the ground and the robot as one multibody in its zero pose (rapier notes §12).
+fn build_world(robot: &Robot) -> Built {
+    let mut world = World {
+        bodies: RigidBodySet::new(),
+        colliders: ColliderSet::new(),
+        impulse_joints: ImpulseJointSet::new(),
+        multibody_joints: MultibodyJointSet::new(),
+        islands: IslandManager::new(),
+        broad_phase: BroadPhaseBvh::new(),
+        narrow_phase: NarrowPhase::new(),
+        ccd_solver: CCDSolver::new(),
+        soft_bodies: SoftBodySet::default(),
+    };
+    let ground_body = world.bodies.insert(RigidBodyBuilder::fixed());
+    let ground = world.colliders.insert_with_parent(
+        ColliderBuilder::halfspace(Unit::new_unchecked(Vector::Z))
+            .friction(GROUND_FRICTION)
+            .friction_combine_rule(CoefficientCombineRule::Multiply)
+            .restitution(0.0)
+            .collision_groups(InteractionGroups::new(
+                GROUND_GROUP,
+                ROBOT_GROUP,
+                InteractionTestMode::And,
+            )),
+        ground_body,
+        &mut world.bodies,
+    );
+
+    // Every body frame coincides with the world frame at the zero pose, so the spec's world
+    // coordinates serve as local ones.
+    let mut links = Vec::with_capacity(robot.links.len());
+    for link in &robot.links {
+        let mass = link
+            .mass
+            .iter()
+            .map(|m| MassProperties::new(m.com.into(), m.mass, m.inertia.into()))
+            .fold(MassProperties::default(), |acc, m| acc + m);
+        let handle = world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .additional_mass_properties(mass)
+                .can_sleep(false)
+                .allow_fast_rotation(true),
+        );
+        for shape in &link.shapes {
+            let builder = match *shape {
+                Shape::Capsule { a, b, radius } => {
+                    ColliderBuilder::capsule_from_endpoints(a.into(), b.into(), radius)
+                }
+                Shape::Sphere { center, radius } => {
+                    ColliderBuilder::ball(radius).translation(center.into())
+                }
+            };
+            world.colliders.insert_with_parent(
+                builder
+                    .density(0.0)
+                    .friction(robot.friction)
+                    .friction_combine_rule(CoefficientCombineRule::Multiply)
+                    .restitution(0.0)
+                    .collision_groups(InteractionGroups::new(
+                        ROBOT_GROUP,
+                        GROUND_GROUP,
+                        InteractionTestMode::And,
+                    )),
+                handle,
+                &mut world.bodies,
+            );
+        }
+        // Rapier would only compute the mass properties in the first step; the planar root
+        // anchor and the first observation need the COM now.
+        world.bodies[handle].recompute_mass_properties_from_colliders(&world.colliders);
+        links.push(LinkBody {
+            handle,
+            link_id: 0,
+            mass: mass.mass(),
+            inertia: mass.principal_inertia(),
+            inertia_frame: mass.principal_inertia_local_frame,
+        });
+    }
+
+    let torso = links[0].handle;
+    let mut torso_joint = None;
+    if robot.root == Root::Planar {
+        // A fixed anchor, then x-slide, z-slide and y-hinge in one joint about the torso COM.
+        let anchor = world.bodies.insert(RigidBodyBuilder::fixed());
+        let com = world.bodies[torso].center_of_mass();
+        let planar = GenericJointBuilder::new(
+            JointAxesMask::LIN_Y | JointAxesMask::ANG_X | JointAxesMask::ANG_Z,
+        )
+        .local_anchor1(com)
+        .local_anchor2(com)
+        .contacts_enabled(false);
+        torso_joint = world.multibody_joints.insert(anchor, torso, planar, true);
+    }
+    let mut joints = Vec::with_capacity(robot.num_joints());
+    for (i, hinge) in robot.hinges() {
+        let parent = links[robot.links[i].parent].handle;
+        let child = links[i].handle;
+        let revolute = RevoluteJointBuilder::new(Vector::from(hinge.axis).normalize())
+            .local_anchor1(hinge.anchor.into())
+            .local_anchor2(hinge.anchor.into())
+            .limits(hinge.range)
+            .softness(restoring_limit_softness(CONTROL_DT / robot.substeps as f32))
+            .contacts_enabled(false);
+        let handle = world
+            .multibody_joints
+            .insert(parent, child, revolute, true)
+            .expect("the robot is a tree");
+        let link_id = world.multibody_joints.get(handle).unwrap().1;
+        torso_joint.get_or_insert(handle);
+        joints.push(Joint {
+            child,
+            parent,
+            link_id,
+            axis: Vector::from(hinge.axis).normalize(),
+            range: hinge.range,
+            max_torque: hinge.max_torque,
+            limit_mode: LimitMode::Restoring,
+        });
+    }
+
+    // Collapse a fixed root's DoFs now (rapier does it on the first step otherwise), then
+    // remove rapier's default joint damping: pybullet's joints have none (rapier notes §2).
+    let torso_joint = torso_joint.expect("every robot has joints");
+    let (mb, _) = world.multibody_joints.get_mut(torso_joint).unwrap();
+    mb.set_self_contacts_enabled(false);
+    mb.forward_kinematics(&world.bodies, true);
+    mb.damping_mut().fill(0.0);
+    mb.armature_mut().fill(0.0);
+    mb.update_rigid_bodies(&mut world.bodies, true);
+
+    for link in &mut links {
+        link.link_id = world
+            .multibody_joints
+            .rigid_body_link(link.handle)
+            .unwrap()
+            .id;
+    }
+    let contact_colliders = robot
+        .contact_links
+        .iter()
+        .map(|&i| world.bodies[links[i].handle].colliders()[0])
+        .collect();
+    Built {
+        world,
+        links,
+        joints,
+        torso_joint,
+        ground,
+        contact_colliders,
+    }
+}
+
+impl Env for Walker {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.world.clone_from(&self.initial_world);
+        let (mb, _) = self
+            .world
+            .multibody_joints
+            .get_mut(self.torso_joint)
+            .expect("the torso is in the multibody");
+        for joint in &mut self.joints {
+            // Drawn in ordered-joint order, ignoring the limits (spec §1.5).
+            let mut angle = self.rng.random_range(-RESET_NOISE..RESET_NOISE);
+            if std::env::var("TMP_CLAMP").is_ok() { angle = angle.clamp(joint.range[0], joint.range[1]); }
+            let link = mb.link_mut(joint.link_id).unwrap();
+            link.joint.apply_displacement(&[angle]);
+            // The restored world has every limit in its built, restoring mode.
+            joint.limit_mode = LimitMode::Restoring;
+        }
+        mb.forward_kinematics(&self.world.bodies, false);
+        mb.update_rigid_bodies(&mut self.world.bodies, true);
+        self.update_limit_modes();
+
+        self.feet_contact.fill(0.0);
+        self.read_joints();
+        let state = self.torso_state();
+        self.initial_z = state.z;
+        self.potential = reward::potential(state.body_xy, f64::from(CONTROL_DT));
+        self.last_terms = RewardTerms::default();
+        self.write_observation(&state, obs);
+    }
+
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepOutcome {
+        self.apply_forces(action);
+        self.update_limit_modes();
+        let world = &mut self.world;
+        self.pipeline.step(
+            Vector::new(0.0, 0.0, -GRAVITY),
+            &self.params,
+            &mut world.islands,
+            &mut world.broad_phase,
+            &mut world.narrow_phase,
+            &mut world.bodies,
+            &mut world.colliders,
+            &mut world.impulse_joints,
+            &mut world.multibody_joints,
+            &mut world.soft_bodies,
+            &mut world.ccd_solver,
+            &(),
+            &(),
+        );
+        // Rapier disables bodies whose state went non-finite (rapier notes §6).
+        let diverged = !self.pipeline.quarantine().is_empty();
+
+        self.read_joints();
+        let state = self.torso_state();
+        self.write_observation(&state, obs);
+        let alive = self
+            .robot
+            .alive
+            .bonus(state.z, state.pitch, &self.feet_contact);
+        let finite = obs.iter().all(|x| x.is_finite());
+        let terminated = (self.robot.terminates && alive < 0.0) || diverged || !finite;
+
+        let potential = reward::potential(state.body_xy, f64::from(CONTROL_DT));
+        let progress = potential - self.potential;
+        self.potential = potential;
+        self.update_contacts();
+        self.last_terms = RewardTerms {
+            alive,
+            progress,
+            electricity: reward::electricity_cost(action, &self.joint_speeds),
+            joints_at_limit: reward::joints_at_limit_cost(&self.joint_positions),
+        };
+        StepOutcome {
+            reward: self.last_terms.total(),
+            terminated,
+            truncated: false,
+        }
+    }
+
+    fn scene(&self) -> Option<&dyn Scene> {
+        Some(self)
+    }
+}
+
+impl Scene for Walker {
+    fn primitives(&self, out: &mut Vec<Primitive>) {
+        for (link, body) in self.robot.links.iter().zip(&self.links) {
+            let pose = *self.world.bodies[body.handle].position();
+            let world = |p: [f32; 3]| -> [f32; 3] { (pose * Vector::from(p)).into() };
+            for shape in &link.shapes {
+                out.push(match *shape {
+                    Shape::Capsule { a, b, radius } => Primitive::Capsule {
+                        a: world(a),
+                        b: world(b),
+                        radius,
+                    },
+                    Shape::Sphere { center, radius } => Primitive::Sphere {
+                        center: world(center),
+                        radius,
+                    },
+                });
+            }
+        }
+    }
+
+    fn focus(&self) -> [f32; 3] {
+        self.torso_position()
+    }
+}

@@ -1,0 +1,492 @@
+//! Lane-parallel building blocks of the intersection kernel (`crate::kernel`): a generator of
+//! `W` independent xoshiro128++ streams, the Box–Muller normal transform and the polynomial
+//! `ln`, `exp`, `sin` and `cos` it needs, each restricted to the domain the kernel uses.
+//!
+//! Everything here is written as scalar code over `[T; W]` arrays in plain loops, with no
+//! branches inside a lane, so that LLVM vectorises it for whatever target features the calling
+//! function is compiled with (AVX-512, AVX2 or the portable baseline, see `crate::kernel`). The
+//! `FMA` parameter chooses fused multiply-adds (`f32::mul_add`), which the caller only sets when
+//! the CPU has them: without hardware FMA, `mul_add` is a slow library call.
+//!
+//! Accuracy (checked by the tests at the bottom against `f64` references):
+//! `ln_pos` 2 ulp relative on positive normal floats, `exp_le0` 2 ulp relative on [-87, 0],
+//! `sin`/`cos` of the Box–Muller angle 1e-7 absolute. The polynomials are Cephes' (S. Moshier)
+//! single-precision minimax fits.
+
+/// Lanes per vector: 16 `f32` fill one AVX-512 register (two AVX2 registers).
+pub const W: usize = 16;
+
+/// `a * b + c`, fused when `FMA`.
+#[inline(always)]
+pub fn fma<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// Natural log of a positive, normal, finite `x` (no checks: the kernel only passes values in
+/// [2^-32, 1] and [1, 2^64]). `x = m 2^e` with `m` in [sqrt(1/2), sqrt(2)), then Cephes' `logf`
+/// polynomial in `f = m - 1` and `e ln 2` in two parts.
+#[inline(always)]
+pub fn ln_pos<const FMA: bool>(x: f32) -> f32 {
+    // Offsetting the bits by those of sqrt(1/2) puts the mantissa in [sqrt(1/2), sqrt(2)).
+    let t = x.to_bits().wrapping_sub(0x3f35_04f3);
+    let e = ((t as i32) >> 23) as f32;
+    let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
+    let f = m - 1.0;
+    let z = f * f;
+    let mut p = 7.037_683_6e-2;
+    p = fma::<FMA>(p, f, -1.151_461_1e-1);
+    p = fma::<FMA>(p, f, 1.167_699_9e-1);
+    p = fma::<FMA>(p, f, -1.242_014_1e-1);
+    p = fma::<FMA>(p, f, 1.424_932_3e-1);
+    p = fma::<FMA>(p, f, -1.666_805_8e-1);
+    p = fma::<FMA>(p, f, 2.000_071_4e-1);
+    p = fma::<FMA>(p, f, -2.499_999_4e-1);
+    p = fma::<FMA>(p, f, 3.333_333_1e-1);
+    let mut y = p * f * z;
+    y = fma::<FMA>(e, -2.121_944_4e-4, y);
+    y = fma::<FMA>(z, -0.5, y);
+    fma::<FMA>(e, 0.693_359_4, f + y)
+}
+
+/// `-2 ln x` for `x` in (0, 1] (Box–Muller's squared radius), the same reduction and Cephes
+/// polynomial as `ln_pos`, with the factor -2 folded in: `-2 ln x = -2 e ln 2 - 2 f +
+/// f^2 (1 - 2 f P(f))`.
+#[inline(always)]
+pub fn neg2_ln<const FMA: bool>(x: f32) -> f32 {
+    let t = x.to_bits().wrapping_sub(0x3f35_04f3);
+    let e = ((t as i32) >> 23) as f32;
+    let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
+    let f = m - 1.0;
+    let z = f * f;
+    // -2 P(f), Cephes' coefficients times -2 (exact).
+    let mut p = -1.407_536_7e-1;
+    p = fma::<FMA>(p, f, 2.302_922_2e-1);
+    p = fma::<FMA>(p, f, -2.335_399_8e-1);
+    p = fma::<FMA>(p, f, 2.484_028_2e-1);
+    p = fma::<FMA>(p, f, -2.849_864_6e-1);
+    p = fma::<FMA>(p, f, 3.333_611_5e-1);
+    p = fma::<FMA>(p, f, -4.000_143e-1);
+    p = fma::<FMA>(p, f, 4.999_998_8e-1);
+    p = fma::<FMA>(p, f, -6.666_666_2e-1);
+    let w = fma::<FMA>(p, f, 1.0);
+    let a = fma::<FMA>(f, -2.0, e * (-2.0 * std::f32::consts::LN_2));
+    fma::<FMA>(z, w, a)
+}
+
+/// `exp(x)` for `x <= 0` (no checks): `x` is clamped to -87 (the result stays a normal float
+/// >= 1.6e-38); then `x = k ln 2 + r`, `|r| <= ln 2 / 2`, Cephes' `expf` polynomial for `e^r`
+/// and `2^k` put into the exponent bits.
+#[inline(always)]
+pub fn exp_le0<const FMA: bool>(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
+    let x = x.max(-87.0);
+    let kf = fma::<FMA>(x, std::f32::consts::LOG2_E, MAGIC);
+    let k_bits = kf.to_bits().wrapping_sub(MAGIC.to_bits()); // k as a two's-complement int
+    let k = kf - MAGIC;
+    let r = fma::<FMA>(k, -0.693_359_4, x);
+    let r = fma::<FMA>(k, 2.121_944_4e-4, r);
+    let mut p = 1.987_569_1e-4;
+    p = fma::<FMA>(p, r, 1.398_199_9e-3);
+    p = fma::<FMA>(p, r, 8.333_452e-3);
+    p = fma::<FMA>(p, r, 4.166_579_6e-2);
+    p = fma::<FMA>(p, r, 1.666_666_5e-1);
+    p = fma::<FMA>(p, r, 5.000_000_1e-1);
+    let y = fma::<FMA>(p, r * r, r) + 1.0;
+    y * f32::from_bits(k_bits.wrapping_add(127) << 23)
+}
+
+/// `2^y` for `y <= 0` (no checks), cheaper and less accurate than `exp_le0`: `y` is clamped to
+/// -126, split as `k + f` with `k` the nearest integer and `|f| <= 1/2`, and `2^f` is a degree-5
+/// minimax polynomial (relative error 9.2e-8 before rounding). The kernel uses it for the
+/// Jacobian factors `1 + e^{-2|u|}`, where it is added to 1.
+#[inline(always)]
+pub fn exp2_le0<const FMA: bool>(y: f32) -> f32 {
+    // 1.5 * 2^23 + 127: adding it rounds to an integer and leaves k + 127 in the low bits.
+    const MAGIC: f32 = 12_583_039.0;
+    let y = y.max(-126.0);
+    let kf = y + MAGIC;
+    let f = y - (kf - MAGIC);
+    let mut p = 1.326_472_7e-3;
+    p = fma::<FMA>(p, f, 9.671_512_7e-3);
+    p = fma::<FMA>(p, f, 5.550_733_7e-2);
+    p = fma::<FMA>(p, f, 2.402_224_2e-1);
+    p = fma::<FMA>(p, f, 6.931_469_8e-1);
+    p = fma::<FMA>(p, f, 1.0);
+    p * f32::from_bits(kf.to_bits() << 23)
+}
+
+/// `(sin phi, cos phi)` for `|phi| <= pi / 4`, Cephes' `sinf`/`cosf` polynomials.
+#[inline(always)]
+fn sincos_octant<const FMA: bool>(phi: f32) -> (f32, f32) {
+    let z = phi * phi;
+    let mut s = -1.951_529_6e-4;
+    s = fma::<FMA>(s, z, 8.332_161e-3);
+    s = fma::<FMA>(s, z, -1.666_665_5e-1);
+    let s = fma::<FMA>(s * z, phi, phi);
+    let mut c = 2.443_315_7e-5;
+    c = fma::<FMA>(c, z, -1.388_731_6e-3);
+    c = fma::<FMA>(c, z, 4.166_664_6e-2);
+    let c = fma::<FMA>(c * z, z, fma::<FMA>(z, -0.5, 1.0));
+    (s, c)
+}
+
+/// `(sin, cos)` of the angle `theta(x) = (pi / 2) (q + r / 2^30)` where `q = x >> 30` is a
+/// quarter turn and `r` the low 30 bits of `x` read as a signed number in [-2^29, 2^29): as `x`
+/// runs over all 2^32 values, `theta` steps through the whole circle in steps of 2 pi / 2^32,
+/// so a uniform `x` gives a uniform angle. The reduction is exact, in integers.
+#[inline(always)]
+pub fn sincos_turns<const FMA: bool>(x: u32) -> (f32, f32) {
+    let phi = ((x << 2) as i32) as f32 * (std::f32::consts::FRAC_PI_2 / 4_294_967_296.0);
+    let (s, c) = sincos_octant::<FMA>(phi);
+    // Rotate by q quarter turns: q = 1 maps (s, c) to (c, -s), q = 2 to (-s, -c), q = 3 to
+    // (-c, s); bit 30 of x is q's low bit, bit 31 its high bit.
+    let odd = x & (1 << 30) != 0;
+    let (s, c) = if odd { (c, s) } else { (s, c) };
+    let s = f32::from_bits(s.to_bits() ^ (x & 0x8000_0000));
+    let c = f32::from_bits(c.to_bits() ^ ((x ^ (x << 1)) & 0x8000_0000));
+    (s, c)
+}
+
+/// The angle `sincos_turns` computes for `x`, in f64 (for tests).
+#[cfg(test)]
+fn turns_angle(x: u32) -> f64 {
+    std::f64::consts::FRAC_PI_2 * (f64::from(x >> 30) + f64::from((x << 2) as i32) / 4_294_967_296.0)
+}
+
+/// Uniform in (0, 1] from 31 random bits, `(k + 1/2) 2^-31` rounded to `f32`: fine near 0, so
+/// that Box–Muller's radius reaches 6.66 (the mass of the standard normal beyond that is 3e-11).
+#[inline(always)]
+fn uniform_open0<const FMA: bool>(x: u32) -> f32 {
+    fma::<FMA>(
+        (x >> 1) as i32 as f32,
+        1.0 / (1u64 << 31) as f32,
+        1.0 / (1u64 << 32) as f32,
+    )
+}
+
+/// Box–Muller: two independent standard normals from two 32-bit uniforms.
+#[inline(always)]
+pub fn box_muller<const FMA: bool>(x1: u32, x2: u32) -> (f32, f32) {
+    let u1 = uniform_open0::<FMA>(x1);
+    let r = neg2_ln::<FMA>(u1).max(0.0).sqrt();
+    let (s, c) = sincos_turns::<FMA>(x2);
+    (r * c, r * s)
+}
+
+/// Uniform in [0, 1) on the grid `k 2^-24`, as `rand` makes an `f32` from 32 bits.
+#[inline(always)]
+pub fn uniform01(x: u32) -> f32 {
+    (x >> 8) as f32 * (1.0 / (1u32 << 24) as f32)
+}
+
+/// SplitMix64, to expand one seed into the lanes' states (as `rand`'s `seed_from_u64` does).
+fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// `W` independent xoshiro128++ generators (Blackman and Vigna), one per lane, stored
+/// structure-of-arrays. Lane `j`'s state is the little-endian 128 bits of SplitMix64 outputs
+/// `2j` and `2j + 1` from the seed, so lane `j` equals `rand_xoshiro::Xoshiro128PlusPlus`
+/// seeded `from_seed` with those bytes (a test checks it bit for bit).
+#[derive(Clone, Debug)]
+pub struct Lanes {
+    s: [[u32; W]; 4],
+}
+
+impl Lanes {
+    pub fn seed_from_u64(seed: u64) -> Self {
+        let mut sm = seed;
+        let mut s = [[0u32; W]; 4];
+        for j in 0..W {
+            let (a, b) = (splitmix64(&mut sm), splitmix64(&mut sm));
+            s[0][j] = a as u32;
+            s[1][j] = (a >> 32) as u32;
+            s[2][j] = b as u32;
+            s[3][j] = (b >> 32) as u32;
+            if a == 0 && b == 0 {
+                s[0][j] = 1; // xoshiro's one forbidden state; unreachable in practice
+            }
+        }
+        Self { s }
+    }
+
+    /// One output of every lane.
+    #[inline(always)]
+    pub fn next(&mut self) -> [u32; W] {
+        let [s0, s1, s2, s3] = &mut self.s;
+        let mut out = [0u32; W];
+        for j in 0..W {
+            out[j] = s0[j].wrapping_add(s3[j]).rotate_left(7).wrapping_add(s0[j]);
+            let t = s1[j] << 9;
+            s2[j] ^= s0[j];
+            s3[j] ^= s1[j];
+            s1[j] ^= s2[j];
+            s0[j] ^= s3[j];
+            s2[j] ^= t;
+            s3[j] = s3[j].rotate_left(11);
+        }
+        out
+    }
+
+    /// Fills `out` (whose length is a multiple of `2 W`) with independent standard normals:
+    /// each Box–Muller step makes `2 W`, the cosines into the first `W`, the sines after them.
+    #[inline(always)]
+    pub fn fill_normals<const FMA: bool>(&mut self, out: &mut [f32]) {
+        debug_assert_eq!(out.len() % (2 * W), 0);
+        for pair in out.chunks_exact_mut(2 * W) {
+            let (x1, x2) = (self.next(), self.next());
+            let (lo, hi) = pair.split_at_mut(W);
+            for j in 0..W {
+                let (a, b) = box_muller::<FMA>(x1[j], x2[j]);
+                lo[j] = a;
+                hi[j] = b;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Relative error in units of f32 epsilon.
+    fn ulps(got: f32, want: f64) -> f64 {
+        ((f64::from(got) - want) / want.abs().max(f64::MIN_POSITIVE)).abs() / f64::from(f32::EPSILON)
+    }
+
+    /// Deterministic spread of test points: every `step`-th bit pattern of an f32 range.
+    fn float_range(lo: f32, hi: f32, count: u32) -> impl Iterator<Item = f32> {
+        let (a, b) = (lo.to_bits(), hi.to_bits());
+        let step = ((b - a) / count).max(1);
+        (a..=b).step_by(step as usize).map(f32::from_bits)
+    }
+
+    #[test]
+    fn ln_pos_is_within_2_ulp_of_f64_ln_over_the_kernels_domain() {
+        for fma_on in [false, true] {
+            let mut worst = 0.0f64;
+            // [2^-32, 2^64]: Box–Muller's uniforms and the per-candidate Jacobian products.
+            for x in float_range(2.0f32.powi(-32), 2.0f32.powi(64), 3_000_000) {
+                let got = if fma_on { ln_pos::<true>(x) } else { ln_pos::<false>(x) };
+                let want = f64::from(x).ln();
+                // Near x = 1 the result is near 0: measure the error against ulp(x - 1) there.
+                let err = if want.abs() < 0.5 {
+                    (f64::from(got) - want).abs() / (f64::from(f32::EPSILON) * want.abs().max(1e-30))
+                } else {
+                    ulps(got, want)
+                };
+                worst = worst.max(err);
+            }
+            assert!(worst < 2.0, "fma {fma_on}: ln worst {worst} ulp");
+            // -2 ln x on Box–Muller's (0, 1]: relative error, and 0 at 1.
+            let mut worst = 0.0f64;
+            for x in float_range(2.0f32.powi(-32), 1.0, 3_000_000) {
+                let got = if fma_on { neg2_ln::<true>(x) } else { neg2_ln::<false>(x) };
+                let want = -2.0 * f64::from(x).ln();
+                if want > 0.0 {
+                    worst = worst.max(ulps(got, want));
+                }
+            }
+            assert!(worst < 2.5, "fma {fma_on}: -2 ln worst {worst} ulp");
+        }
+        assert_eq!(ln_pos::<true>(1.0), 0.0);
+        assert_eq!(neg2_ln::<true>(1.0), 0.0);
+    }
+
+    #[test]
+    fn exp_le0_is_within_2_ulp_of_f64_exp_on_minus_87_to_0() {
+        for fma_on in [false, true] {
+            let mut worst = 0.0f64;
+            for x in float_range(-87.0, -1e-30, 2_000_000)
+                .map(|x| x)
+                .chain(float_range(-1e-30, -1e-45, 1000))
+            {
+                let got = if fma_on { exp_le0::<true>(x) } else { exp_le0::<false>(x) };
+                worst = worst.max(ulps(got, f64::from(x).exp()));
+            }
+            assert!(worst < 2.0, "fma {fma_on}: exp worst {worst} ulp");
+        }
+        assert_eq!(exp_le0::<true>(0.0), 1.0);
+        assert_eq!(exp_le0::<true>(-0.0), 1.0);
+        // Below -87 (and -inf) it stays at e^-87: positive, normal, finite.
+        for x in [-88.0f32, -1e30, f32::NEG_INFINITY] {
+            let y = exp_le0::<true>(x);
+            assert!(y > 0.0 && y.is_normal() && y < 2e-38, "{x} -> {y}");
+        }
+    }
+
+    #[test]
+    fn exp2_le0_is_within_3_ulp_of_f64_on_minus_126_to_0() {
+        for fma_on in [false, true] {
+            let mut worst = 0.0f64;
+            for y in float_range(-126.0, -1e-30, 2_000_000).chain([0.0, -0.5, -1.0, -125.5]) {
+                let got = if fma_on { exp2_le0::<true>(y) } else { exp2_le0::<false>(y) };
+                worst = worst.max(ulps(got, 2f64.powf(f64::from(y))));
+            }
+            assert!(worst < 3.0, "fma {fma_on}: exp2 worst {worst} ulp");
+        }
+        assert_eq!(exp2_le0::<true>(0.0), 1.0);
+        for y in [-127.0f32, -1e30, f32::NEG_INFINITY] {
+            let v = exp2_le0::<true>(y);
+            assert!(v > 0.0 && v.is_normal() && v < 1.2e-38, "{y} -> {v}");
+        }
+    }
+
+    #[test]
+    fn sincos_of_the_box_muller_angle_matches_f64() {
+        let mut worst = 0.0f64;
+        let mut x = 0u32;
+        // Every 4093rd angle plus the quadrant edges.
+        let edges = [0u32, 1 << 29, (1 << 29) - 1, 1 << 30, 3 << 30, u32::MAX, 1 << 31];
+        let mut check = |x: u32| {
+            let (s, c) = sincos_turns::<true>(x);
+            let a = turns_angle(x);
+            worst = worst
+                .max((f64::from(s) - a.sin()).abs())
+                .max((f64::from(c) - a.cos()).abs());
+            let (s2, c2) = sincos_turns::<false>(x);
+            worst = worst
+                .max((f64::from(s2) - a.sin()).abs())
+                .max((f64::from(c2) - a.cos()).abs());
+        };
+        for e in edges {
+            check(e);
+        }
+        while let Some(next) = x.checked_add(4093) {
+            check(next);
+            x = next;
+        }
+        assert!(worst < 1.2e-7, "sincos worst abs error {worst}");
+    }
+
+    #[test]
+    fn box_muller_extremes_are_finite_and_bounded() {
+        for x1 in [0u32, 1, 2, 3, u32::MAX, u32::MAX - 1, 1 << 31] {
+            for x2 in [0u32, 1 << 30, u32::MAX, 12345] {
+                let (a, b) = box_muller::<true>(x1, x2);
+                assert!(a.is_finite() && b.is_finite());
+                // The largest radius, from x1 < 2: sqrt(-2 ln 2^-32) = 6.66.
+                assert!(a.hypot(b) <= 6.67, "{x1} {x2}: {a} {b}");
+            }
+        }
+        let (a, _) = box_muller::<true>(0, 0);
+        assert!((a - 6.660_3).abs() < 1e-3, "{a}");
+    }
+
+    #[test]
+    fn lanes_are_xoshiro128plusplus_seeded_by_splitmix64() {
+        use rand::{RngCore, SeedableRng};
+        use rand_xoshiro::Xoshiro128PlusPlus;
+        let seed = 0xdead_beef_1234_5678u64;
+        let mut lanes = Lanes::seed_from_u64(seed);
+        let mut sm = seed;
+        let mut refs: Vec<Xoshiro128PlusPlus> = (0..W)
+            .map(|_| {
+                let mut bytes = [0u8; 16];
+                bytes[..8].copy_from_slice(&splitmix64(&mut sm).to_le_bytes());
+                bytes[8..].copy_from_slice(&splitmix64(&mut sm).to_le_bytes());
+                Xoshiro128PlusPlus::from_seed(bytes)
+            })
+            .collect();
+        for _ in 0..1000 {
+            let got = lanes.next();
+            for (j, r) in refs.iter_mut().enumerate() {
+                assert_eq!(got[j], r.next_u32(), "lane {j}");
+            }
+        }
+    }
+
+    /// Standard normal CDF (Abramowitz–Stegun 7.1.26 is too coarse; use erfc via libm-free
+    /// series: `0.5 erfc(-x / sqrt 2)` computed with a high-order continued fraction).
+    fn phi(x: f64) -> f64 {
+        0.5 * erfc(-x / std::f64::consts::SQRT_2)
+    }
+
+    /// erfc to ~1e-14 (Numerical Recipes' erfcc Chebyshev form is 1.2e-7; use the exact
+    /// series for |x| < 3 and the continued fraction beyond).
+    pub fn erfc(x: f64) -> f64 {
+        if x < 0.0 {
+            return 2.0 - erfc(-x);
+        }
+        if x < 3.0 {
+            // erf(x) = 2/sqrt(pi) sum (-1)^n x^(2n+1) / (n! (2n+1))
+            let mut term = x;
+            let mut sum = x;
+            let mut n = 0.0;
+            while term.abs() > 1e-17 * sum.abs() {
+                n += 1.0;
+                term *= -x * x / n;
+                sum += term / (2.0 * n + 1.0);
+            }
+            1.0 - 2.0 / std::f64::consts::PI.sqrt() * sum
+        } else {
+            // Lentz continued fraction for erfc.
+            let mut f = 0.0;
+            for k in (1..200).rev() {
+                f = (k as f64 / 2.0) / (x + f);
+            }
+            (-x * x).exp() / std::f64::consts::PI.sqrt() / (x + f)
+        }
+    }
+
+    #[test]
+    fn normals_have_standard_moments_ks_and_tails() {
+        for fma_on in [true, false] {
+            let mut lanes = Lanes::seed_from_u64(42 + u64::from(fma_on));
+            let n = 1 << 21;
+            let mut xs = vec![0.0f32; n];
+            if fma_on {
+                lanes.fill_normals::<true>(&mut xs);
+            } else {
+                lanes.fill_normals::<false>(&mut xs);
+            }
+            assert!(xs.iter().all(|x| x.is_finite()));
+            let nf = n as f64;
+            let m = xs.iter().map(|&x| f64::from(x)).sum::<f64>() / nf;
+            let c = |k: i32| xs.iter().map(|&x| (f64::from(x) - m).powi(k)).sum::<f64>() / nf;
+            let (v, s3, k4) = (c(2), c(3), c(4));
+            // Standard errors: mean 1/sqrt(n) = 7e-4, var sqrt(2/n) = 1e-3, skew sqrt(6/n) =
+            // 1.7e-3, kurtosis sqrt(24/n) = 3.4e-3 (about); 5 sigma bounds.
+            assert!(m.abs() < 3.5e-3, "mean {m}");
+            assert!((v - 1.0).abs() < 5e-3, "var {v}");
+            assert!((s3 / v.powf(1.5)).abs() < 8.5e-3, "skew");
+            assert!((k4 / (v * v) - 3.0).abs() < 1.7e-2, "kurtosis {}", k4 / (v * v));
+            // Odd and even lanes and halves (cos and sin outputs) must be uncorrelated.
+            let mut cs = 0.0;
+            for pair in xs.chunks_exact(2 * W) {
+                for j in 0..W {
+                    cs += f64::from(pair[j]) * f64::from(pair[W + j]);
+                }
+            }
+            assert!((cs / (nf / 2.0)).abs() < 5e-3, "cos-sin correlation");
+            // Kolmogorov–Smirnov against Phi: critical value at alpha = 1e-3 is 1.95 / sqrt(n).
+            let mut sorted: Vec<f64> = xs.iter().map(|&x| f64::from(x)).collect();
+            sorted.sort_by(f64::total_cmp);
+            let d = sorted
+                .iter()
+                .enumerate()
+                .map(|(i, &x)| {
+                    let f = phi(x);
+                    (f - i as f64 / nf).abs().max(((i + 1) as f64 / nf - f).abs())
+                })
+                .fold(0.0, f64::max);
+            assert!(d < 1.95 / nf.sqrt(), "KS {d}");
+            // Tails: P(|Z| > 4) = 6.33e-5, so about 133 of 2^21; Poisson sd 11.5.
+            let tail = xs.iter().filter(|x| x.abs() > 4.0).count() as f64;
+            let want = 2.0 * phi(-4.0) * nf;
+            assert!((tail - want).abs() < 5.0 * want.sqrt(), "tail {tail} vs {want}");
+        }
+    }
+
+    #[test]
+    fn erfc_reference_is_accurate() {
+        // Known values: erfc(0.5) = 0.4795001221869535, erfc(3.5) = 7.430983723414128e-7.
+        assert!((erfc(0.5) - 0.479_500_122_186_953_5).abs() < 1e-13);
+        assert!((erfc(3.5) / 7.430_983_723_414_128e-7 - 1.0).abs() < 1e-10);
+        assert!((erfc(2.9) - 4.109_787_809_945_886e-5).abs() < 1e-13);
+    }
+}

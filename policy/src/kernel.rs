@@ -1,0 +1,569 @@
+//! The SIMD kernel of the candidate-based intersection methods (`sampled`, `min`): draw the
+//! advisor's candidates, score them under the learner (and, for `min`, the advisor), and the
+//! acceptance scan. Candidates are stored column-major (`cand[k * n_pad + i]`: dimension `k`,
+//! candidate `i`), processed in chunks of `CHUNK` candidates (first the chunk's normals, then
+//! its scores) so that the working set stays in L1, `W` candidates to a vector.
+//!
+//! The code is written once, generic over `FMA`, and compiled three times: for AVX-512
+//! (`avx512f/bw/dq/vl` + FMA), for AVX2 + FMA and for the target's baseline; `Level::detect`
+//! picks the best the CPU has at run time (once, cached). The AVX-512 and AVX2 builds compute
+//! bit-identical results (same operations in the same order, no reassociation); the portable
+//! one differs from them in the last bits where it has no FMA.
+
+use crate::fastmath::{Lanes, W, exp_le0, exp2_le0, fma, ln_pos, uniform01};
+
+/// Candidates per chunk: with `d = 8` the chunk's columns are 8 KiB.
+const CHUNK: usize = 256;
+
+/// Dimensions per product of Jacobian factors `(1 + e^{-2|u|})`, each in [1, 2]: the product
+/// stays below 2^64, far from overflow, before it is folded into one `ln`.
+const JAC_GROUP: usize = 64;
+
+/// Instruction sets the kernel is compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Level {
+    /// AVX-512 F/BW/DQ/VL with FMA (x86-64).
+    Avx512,
+    /// AVX2 with FMA (x86-64).
+    Avx2,
+    /// The compilation target's baseline (SSE2 on x86-64, NEON on aarch64).
+    Portable,
+}
+
+/// Whether the portable build may use `mul_add` (hardware FMA in the baseline).
+const PORTABLE_FMA: bool = cfg!(target_feature = "fma") || cfg!(target_arch = "aarch64");
+
+impl Level {
+    /// The best level this CPU supports (detected once).
+    pub(crate) fn detect() -> Level {
+        use std::sync::atomic::{AtomicU8, Ordering};
+        static CACHE: AtomicU8 = AtomicU8::new(0);
+        match CACHE.load(Ordering::Relaxed) {
+            1 => Level::Avx512,
+            2 => Level::Avx2,
+            3 => Level::Portable,
+            _ => {
+                let level = Self::available()[0];
+                let code = match level {
+                    Level::Avx512 => 1,
+                    Level::Avx2 => 2,
+                    Level::Portable => 3,
+                };
+                CACHE.store(code, Ordering::Relaxed);
+                level
+            }
+        }
+    }
+
+    /// Every level this CPU supports, best first (the tests run each).
+    pub(crate) fn available() -> Vec<Level> {
+        let mut v = Vec::with_capacity(3);
+        #[cfg(target_arch = "x86_64")]
+        {
+            let fma = std::arch::is_x86_feature_detected!("fma");
+            if fma
+                && std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::env::var_os("SELFTRANSFER_NO_AVX512").is_none()
+            {
+                v.push(Level::Avx512);
+            }
+            if fma && std::arch::is_x86_feature_detected!("avx2") {
+                v.push(Level::Avx2);
+            }
+        }
+        v.push(Level::Portable);
+        v
+    }
+}
+
+/// Per-dimension constants of one query.
+pub(crate) struct Query<'a> {
+    /// Advisor's means and standard deviations (the proposal).
+    pub adv_mean: &'a [f32],
+    pub adv_std: &'a [f32],
+    /// Learner's means and inverse standard deviations.
+    pub learner_mean: &'a [f32],
+    pub learner_inv_std: &'a [f32],
+}
+
+/// Draws `n_pad = score_l.len()` candidates `u_i = mean_A + std_A eps_i` into `cand` (column
+/// major, `d x n_pad`) and writes each one's learner score into `score_l` and, when `score_a`
+/// is given, its advisor score. The score is `log pi(tanh u)` less the Gaussian's normaliser and
+/// `-2 d ln 2` (constants common to all candidates): `sum_k -z_k^2 / 2 + 2 |u_k| +
+/// 2 ln(1 + e^{-2 |u_k|})`, the last two terms being the Jacobian `2 log cosh u_k + 2 ln 2`;
+/// the logs of the Jacobian factors are taken once per candidate, of their product.
+pub(crate) fn draw_and_score(
+    level: Level,
+    lanes: &mut Lanes,
+    q: &Query,
+    cand: &mut [f32],
+    score_l: &mut [f32],
+    score_a: Option<&mut [f32]>,
+) {
+    let n_pad = score_l.len();
+    assert_eq!(n_pad % (2 * W), 0);
+    assert_eq!(cand.len(), q.adv_mean.len() * n_pad);
+    let d = q.adv_mean.len();
+    assert!(
+        q.adv_std.len() == d
+            && q.learner_mean.len() == d
+            && q.learner_inv_std.len() == d
+    );
+    let mut empty: [f32; 0] = [];
+    let (min, score_a) = match score_a {
+        Some(a) => {
+            assert_eq!(a.len(), n_pad);
+            (true, a)
+        }
+        None => (false, &mut empty[..]),
+    };
+    // SAFETY: each `Level` other than `Portable` is only detected when the CPU has its features.
+    unsafe {
+        match (level, min) {
+            #[cfg(target_arch = "x86_64")]
+            (Level::Avx512, false) => draw_impl::<Avx512, false>(lanes, q, cand, score_l, score_a),
+            #[cfg(target_arch = "x86_64")]
+            (Level::Avx512, true) => draw_impl::<Avx512, true>(lanes, q, cand, score_l, score_a),
+            #[cfg(target_arch = "x86_64")]
+            (Level::Avx2, false) => draw_impl::<Avx2, false>(lanes, q, cand, score_l, score_a),
+            #[cfg(target_arch = "x86_64")]
+            (Level::Avx2, true) => draw_impl::<Avx2, true>(lanes, q, cand, score_l, score_a),
+            (_, false) => draw_impl::<Portable, false>(lanes, q, cand, score_l, score_a),
+            (_, true) => draw_impl::<Portable, true>(lanes, q, cand, score_l, score_a),
+        }
+    }
+}
+
+/// Per-candidate accumulators of one chunk: the sums of squared learner and advisor z-scores
+/// and of `|u|`, the running product of Jacobian factors and the sum of their logs.
+struct ChunkAcc {
+    zz_l: [f32; CHUNK],
+    zz_a: [f32; CHUNK],
+    abs_u: [f32; CHUNK],
+    jac: [f32; CHUNK],
+    ln_jac: [f32; CHUNK],
+}
+
+/// Constants of one dimension: the advisor's mean and std, and the learner's z-score of
+/// `u = ma + sa eps` as `z0 + z1 eps` (`z0 = (ma - ml) / sl`, `z1 = sa / sl`).
+#[derive(Clone, Copy)]
+struct Dim {
+    ma: f32,
+    sa: f32,
+    z0: f32,
+    z1: f32,
+}
+
+/// The kernel's inner loops, compiled once per instruction set. Each is a separate function
+/// (not inlined into the driver) so that the register allocator sees one loop at a time.
+trait Isa {
+    /// Fills `out` with standard normals.
+    ///
+    /// # Safety
+    /// The CPU must support the instruction set.
+    unsafe fn normals(lanes: &mut Lanes, out: &mut [f32]);
+    /// Turns the normals in `col` into candidates (in place) and adds their terms to `acc`.
+    ///
+    /// # Safety
+    /// As for `normals`.
+    unsafe fn score_column<const MIN: bool>(dim: Dim, col: &mut [f32], acc: &mut ChunkAcc);
+    /// Folds the Jacobian product into its log and resets the product.
+    ///
+    /// # Safety
+    /// As for `normals`.
+    unsafe fn fold_jacobian(acc: &mut ChunkAcc, len: usize);
+    /// Writes the chunk's scores.
+    ///
+    /// # Safety
+    /// As for `normals`.
+    unsafe fn finish<const MIN: bool>(acc: &ChunkAcc, score_l: &mut [f32], score_a: &mut [f32]);
+}
+
+macro_rules! isa {
+    ($name:ident, $fma:expr $(, $features:literal)?) => {
+        struct $name;
+        impl Isa for $name {
+            $(#[target_feature(enable = $features)])?
+            #[inline(never)]
+            unsafe fn normals(lanes: &mut Lanes, out: &mut [f32]) {
+                lanes.fill_normals::<{ $fma }>(out)
+            }
+            $(#[target_feature(enable = $features)])?
+            #[inline(never)]
+            unsafe fn score_column<const MIN: bool>(dim: Dim, col: &mut [f32], acc: &mut ChunkAcc) {
+                score_column::<{ $fma }, MIN>(dim, col, acc)
+            }
+            $(#[target_feature(enable = $features)])?
+            #[inline(never)]
+            unsafe fn fold_jacobian(acc: &mut ChunkAcc, len: usize) {
+                for (l, j) in acc.ln_jac[..len].iter_mut().zip(&mut acc.jac[..len]) {
+                    *l += ln_pos::<{ $fma }>(*j);
+                    *j = 1.0;
+                }
+            }
+            $(#[target_feature(enable = $features)])?
+            #[inline(never)]
+            unsafe fn finish<const MIN: bool>(
+                acc: &ChunkAcc,
+                score_l: &mut [f32],
+                score_a: &mut [f32],
+            ) {
+                for (i, s) in score_l.iter_mut().enumerate() {
+                    let jac = 2.0 * (acc.abs_u[i] + acc.ln_jac[i]);
+                    *s = fma::<{ $fma }>(acc.zz_l[i], -0.5, jac);
+                }
+                if MIN {
+                    for (i, s) in score_a.iter_mut().enumerate() {
+                        let jac = 2.0 * (acc.abs_u[i] + acc.ln_jac[i]);
+                        *s = fma::<{ $fma }>(acc.zz_a[i], -0.5, jac);
+                    }
+                }
+            }
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+isa!(Avx512, true, "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma");
+#[cfg(target_arch = "x86_64")]
+isa!(Avx2, true, "avx2,fma");
+isa!(Portable, PORTABLE_FMA);
+
+/// The `W`-lane block of `s` at `b`.
+#[inline(always)]
+fn lanes_at(s: &mut [f32], b: usize) -> &mut [f32; W] {
+    (&mut s[b..b + W]).try_into().unwrap()
+}
+
+#[inline(always)]
+fn score_column<const FMA: bool, const MIN: bool>(dim: Dim, col: &mut [f32], acc: &mut ChunkAcc) {
+    let Dim { ma, sa, z0, z1 } = dim;
+    for b in (0..col.len()).step_by(W) {
+        let (cu, zl) = (lanes_at(col, b), lanes_at(&mut acc.zz_l, b));
+        let e = *cu;
+        for j in 0..W {
+            let u = fma::<FMA>(e[j], sa, ma);
+            cu[j] = u;
+            let z = fma::<FMA>(e[j], z1, z0);
+            zl[j] = fma::<FMA>(z, z, zl[j]);
+        }
+        let (au, jc) = (lanes_at(&mut acc.abs_u, b), lanes_at(&mut acc.jac, b));
+        for j in 0..W {
+            let a = cu[j].abs();
+            au[j] += a;
+            // 1 + e^{-2a} = 1 + 2^{-2 a log2(e)}
+            jc[j] *= 1.0 + exp2_le0::<FMA>(a * (-2.0 * std::f32::consts::LOG2_E));
+        }
+        if MIN {
+            // The advisor's z-score of its own sample is eps.
+            let za = lanes_at(&mut acc.zz_a, b);
+            for j in 0..W {
+                za[j] = fma::<FMA>(e[j], e[j], za[j]);
+            }
+        }
+    }
+}
+
+/// # Safety
+/// `I`'s instruction set must be supported by the CPU.
+unsafe fn draw_impl<I: Isa, const MIN: bool>(
+    lanes: &mut Lanes,
+    q: &Query,
+    cand: &mut [f32],
+    score_l: &mut [f32],
+    score_a: &mut [f32],
+) {
+    let n_pad = score_l.len();
+    let d = q.adv_mean.len();
+    let mut acc = ChunkAcc {
+        zz_l: [0.0; CHUNK],
+        zz_a: [0.0; CHUNK],
+        abs_u: [0.0; CHUNK],
+        jac: [1.0; CHUNK],
+        ln_jac: [0.0; CHUNK],
+    };
+    let mut c0 = 0;
+    while c0 < n_pad {
+        // Chunk [c0, c0 + len): len is a multiple of 2W since n_pad and CHUNK are.
+        let len = CHUNK.min(n_pad - c0);
+        acc.zz_l.fill(0.0);
+        acc.zz_a.fill(0.0);
+        acc.abs_u.fill(0.0);
+        acc.ln_jac.fill(0.0);
+        for k0 in (0..d).step_by(JAC_GROUP) {
+            for k in k0..d.min(k0 + JAC_GROUP) {
+                let (ma, sa, il) = (q.adv_mean[k], q.adv_std[k], q.learner_inv_std[k]);
+                let dim = Dim {
+                    ma,
+                    sa,
+                    z0: (ma - q.learner_mean[k]) * il,
+                    z1: sa * il,
+                };
+                let col = &mut cand[k * n_pad + c0..k * n_pad + c0 + len];
+                // SAFETY: the caller's.
+                unsafe {
+                    // The column's standard normals first (a tight loop with much independent
+                    // work), then its candidates and score terms.
+                    I::normals(lanes, col);
+                    I::score_column::<MIN>(dim, col, &mut acc);
+                }
+            }
+            // SAFETY: the caller's.
+            unsafe { I::fold_jacobian(&mut acc, len) };
+        }
+        let sa: &mut [f32] = if MIN {
+            &mut score_a[c0..c0 + len]
+        } else {
+            &mut []
+        };
+        // SAFETY: the caller's.
+        unsafe { I::finish::<MIN>(&acc, &mut score_l[c0..c0 + len], sa) };
+        c0 += len;
+    }
+}
+
+/// The maximum of `xs` (whose length is a multiple of `W`), ignoring NaNs; `-inf` if empty or
+/// all NaN.
+pub(crate) fn max(xs: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; W];
+    for c in xs.chunks_exact(W) {
+        for j in 0..W {
+            acc[j] = acc[j].max(c[j]);
+        }
+    }
+    let mut m = xs.chunks_exact(W).remainder().iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    for a in acc {
+        m = m.max(a);
+    }
+    m
+}
+
+/// The acceptance scan: for `i = 0, 1, ..., n - 1` in order, with `u_i ~ U[0, 1)` drawn from
+/// `lanes` (one fresh uniform per candidate, `W` at a time), accept the first `i` whose
+/// possibility `p_i = exp(log_p_i)` exceeds `u_i`, where `log_p_i = score_l[i] - max_l`, or for
+/// `min`, `min(0, (score_l[i] - max_l) - (score_a[i] - max_a))`. A `log_p_i` of `-inf` (p = 0)
+/// or NaN is never accepted. The slices are at least `n` rounded up to `W` long.
+pub(crate) fn scan(
+    level: Level,
+    lanes: &mut Lanes,
+    n: usize,
+    score_l: &[f32],
+    max_l: f32,
+    score_a: Option<(&[f32], f32)>,
+) -> Option<usize> {
+    let n_blocks = n.div_ceil(W);
+    assert!(score_l.len() >= n_blocks * W);
+    match score_a {
+        None => match level {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 | Level::Avx2 => unsafe {
+                scan_fma::<false>(lanes, n, score_l, max_l, &[], 0.0)
+            },
+            _ => scan_impl::<PORTABLE_FMA, false>(lanes, n, score_l, max_l, &[], 0.0),
+        },
+        Some((score_a, max_a)) => {
+            assert!(score_a.len() >= n_blocks * W);
+            match level {
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx512 | Level::Avx2 => unsafe {
+                    scan_fma::<true>(lanes, n, score_l, max_l, score_a, max_a)
+                },
+                _ => scan_impl::<PORTABLE_FMA, true>(lanes, n, score_l, max_l, score_a, max_a),
+            }
+        }
+    }
+}
+
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn scan_fma<const MIN: bool>(
+    lanes: &mut Lanes,
+    n: usize,
+    score_l: &[f32],
+    max_l: f32,
+    score_a: &[f32],
+    max_a: f32,
+) -> Option<usize> {
+    scan_impl::<true, MIN>(lanes, n, score_l, max_l, score_a, max_a)
+}
+
+#[inline(always)]
+fn scan_impl<const FMA: bool, const MIN: bool>(
+    lanes: &mut Lanes,
+    n: usize,
+    score_l: &[f32],
+    max_l: f32,
+    score_a: &[f32],
+    max_a: f32,
+) -> Option<usize> {
+    for b in (0..n).step_by(W) {
+        let x = lanes.next();
+        let mut hits = 0u32;
+        for j in 0..W {
+            let mut lp = score_l[b + j] - max_l;
+            if MIN {
+                let r = lp - (score_a[b + j] - max_a);
+                // min(0, r), keeping a NaN a NaN.
+                lp = if r > 0.0 { 0.0 } else { r };
+            }
+            let accept = lp > f32::NEG_INFINITY && exp_le0::<FMA>(lp) > uniform01(x[j]);
+            hits |= u32::from(accept && b + j < n) << j;
+        }
+        if hits != 0 {
+            return Some(b + hits.trailing_zeros() as usize);
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query<'a>(am: &'a [f32], astd: &'a [f32], lm: &'a [f32], linv: &'a [f32]) -> Query<'a> {
+        Query {
+            adv_mean: am,
+            adv_std: astd,
+            learner_mean: lm,
+            learner_inv_std: linv,
+        }
+    }
+
+    /// Runs the kernel at `level` on a fixed query; returns candidates and both scores.
+    fn run(level: Level, d: usize, n_pad: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let am: Vec<f32> = (0..d).map(|k| 0.3 * k as f32 - 1.0).collect();
+        let als: Vec<f32> = (0..d).map(|k| -0.7 + 0.2 * k as f32).collect();
+        let astd: Vec<f32> = als.iter().map(|l| l.exp()).collect();
+        let ainv: Vec<f32> = als.iter().map(|l| (-l).exp()).collect();
+        let lm: Vec<f32> = (0..d).map(|k| 0.5 - 0.1 * k as f32).collect();
+        let linv: Vec<f32> = (0..d).map(|k| (0.5 - 0.1 * k as f32).exp()).collect();
+        let q = query(&am, &astd, &lm, &linv);
+        let mut cand = vec![0.0; d * n_pad];
+        let (mut sl, mut sa) = (vec![0.0; n_pad], vec![0.0; n_pad]);
+        let mut lanes = Lanes::seed_from_u64(seed);
+        draw_and_score(level, &mut lanes, &q, &mut cand, &mut sl, Some(&mut sa));
+        let mut lanes = Lanes::seed_from_u64(seed);
+        let mut sl2 = vec![0.0; n_pad];
+        let mut cand2 = vec![0.0; d * n_pad];
+        draw_and_score(level, &mut lanes, &q, &mut cand2, &mut sl2, None);
+        // The sampled and the min variants draw the same candidates and learner scores.
+        assert_eq!(cand, cand2);
+        assert_eq!(sl, sl2);
+        // Scores against an f64 evaluation of the same candidates.
+        for i in 0..n_pad {
+            let (mut want_l, mut want_a) = (0.0f64, 0.0f64);
+            for k in 0..d {
+                let u = f64::from(cand[k * n_pad + i]);
+                let zl = (u - f64::from(lm[k])) * f64::from(linv[k]);
+                let za = (u - f64::from(am[k])) * f64::from(ainv[k]);
+                // 2 log cosh u + 2 ln 2, as the kernel drops the constant.
+                let jac = 2.0 * (u.abs() + (-2.0 * u.abs()).exp().ln_1p());
+                want_l += -0.5 * zl * zl + jac;
+                want_a += -0.5 * za * za + jac;
+            }
+            let tol = |w: f64| 2e-6 * (1.0 + w.abs()) * d as f64;
+            assert!((f64::from(sl[i]) - want_l).abs() < tol(want_l), "{i}: {} vs {want_l}", sl[i]);
+            assert!((f64::from(sa[i]) - want_a).abs() < tol(want_a), "{i}: {} vs {want_a}", sa[i]);
+        }
+        (cand, sl, sa)
+    }
+
+    #[test]
+    fn kernel_scores_match_f64_log_density_at_every_level() {
+        for level in Level::available() {
+            for (d, n_pad) in [(1, 32), (3, 64), (8, 4096), (70, 96)] {
+                run(level, d, n_pad, 7);
+            }
+        }
+    }
+
+    #[test]
+    fn avx512_and_avx2_builds_are_bit_identical_and_portable_is_close() {
+        let levels = Level::available();
+        let (d, n_pad) = (6, 1024);
+        let results: Vec<_> = levels.iter().map(|&l| run(l, d, n_pad, 99)).collect();
+        for (l, r) in levels.iter().zip(&results) {
+            if *l != Level::Portable || PORTABLE_FMA {
+                assert_eq!(r, &results[0], "{l:?} differs from {:?}", levels[0]);
+            } else {
+                for (a, b) in r.0.iter().zip(&results[0].0) {
+                    assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+                }
+            }
+        }
+        eprintln!("levels checked: {levels:?}");
+    }
+
+    #[test]
+    fn scan_accept_index_is_geometric_for_constant_possibility() {
+        // All p_i = 0.2 (score -ln 5 below the max, which is placed beyond the scanned range),
+        // so the accepted index is Geometric(0.2) truncated at n: chi-square on 0..=14 + tail.
+        for level in Level::available() {
+            let n = 200;
+            let mut s = vec![-(5.0f32.ln()); 224];
+            s[210] = 0.0; // the max, past n
+            let mut lanes = Lanes::seed_from_u64(5);
+            let draws = 40_000;
+            let mut counts = [0usize; 16];
+            let mut none = 0;
+            for _ in 0..draws {
+                match scan(level, &mut lanes, n, &s, 0.0, None) {
+                    Some(i) => counts[i.min(15)] += 1,
+                    None => none += 1,
+                }
+            }
+            assert_eq!(none, 0, "0.8^200 is 4e-20");
+            let mut chi2 = 0.0;
+            for (i, &c) in counts.iter().enumerate() {
+                let p = if i < 15 { 0.2 * 0.8f64.powi(i as i32) } else { 0.8f64.powi(15) };
+                let e = p * draws as f64;
+                chi2 += (c as f64 - e).powi(2) / e;
+            }
+            // 15 degrees of freedom: P(chi2 > 37.7) = 0.001.
+            assert!(chi2 < 37.7, "{level:?}: chi2 {chi2}, counts {counts:?}");
+        }
+    }
+
+    #[test]
+    fn scan_never_accepts_zero_or_nan_possibility_and_respects_n() {
+        for level in Level::available() {
+            let mut lanes = Lanes::seed_from_u64(6);
+            let mut s = vec![f32::NEG_INFINITY; 64];
+            s[40] = f32::NAN;
+            s[50] = 0.0; // p = 1, but beyond n = 45
+            for _ in 0..1000 {
+                assert_eq!(scan(level, &mut lanes, 45, &s, 0.0, None), None);
+            }
+            s[44] = 0.0;
+            assert_eq!(scan(level, &mut lanes, 45, &s, 0.0, None), Some(44));
+            // min: log p = min(0, l - a); a candidate the advisor rates above its max is capped at
+            // p = 1 and NaN differences are rejected.
+            let l = vec![0.0f32; 32];
+            let mut a = vec![f32::NEG_INFINITY; 32];
+            a[3] = 5.0;
+            let got = scan(level, &mut lanes, 32, &l, 0.0, Some((&a, 0.0)));
+            assert_eq!(got, Some(0), "l - a = +inf is capped at p = 1");
+            let a = vec![1.0f32; 32];
+            let l = vec![-60.0f32; 32];
+            // p = e^-61 per candidate: accepted only if u_i = 0 exactly (2^-24 each).
+            assert_eq!(scan(level, &mut lanes, 32, &l, 0.0, Some((&a, 1.0))), None);
+        }
+    }
+
+    #[test]
+    fn max_ignores_nan_and_handles_remainders() {
+        let mut xs = vec![f32::NEG_INFINITY; 35];
+        assert_eq!(max(&xs), f32::NEG_INFINITY);
+        xs[34] = -3.0;
+        xs[2] = f32::NAN;
+        assert_eq!(max(&xs), -3.0);
+        xs[17] = 4.0;
+        assert_eq!(max(&xs), 4.0);
+        assert_eq!(max(&[]), f32::NEG_INFINITY);
+    }
+}
