@@ -1,7 +1,9 @@
 //! Tests of the locomotion environments against ../shared/specs/locomotion.md. The long random
 //! rollouts live in envs/tests/random_rollouts.rs.
 
-use super::robot::AliveRule;
+use rapier3d::math::{Rotation, Vector};
+
+use super::robot::{AliveRule, Robot, Shape};
 use super::walker::GRAVITY;
 use super::{CONTROL_DT, Walker, ant, halfcheetah, hopper, walker2d};
 use crate::{Env, Primitive, make};
@@ -22,7 +24,7 @@ fn reset(env: &mut Walker, seed: u64) -> Vec<f32> {
     obs
 }
 
-/// Joint ranges in action order, read back through the observation mapping p = ±1 at limits.
+/// The observation's scaled joint position: ±1 at the limits (spec §1.6 item 1).
 fn scaled(q: f32, range: [f32; 2]) -> f32 {
     2.0 * (q - 0.5 * (range[0] + range[1])) / (range[1] - range[0])
 }
@@ -516,5 +518,90 @@ fn scene_draws_every_shape_around_the_torso() {
                 );
             }
         }
+    }
+}
+
+/// Each link's pose (rotation, and the world image of the zero-pose origin) by forward
+/// kinematics from the joint angles, taking a positive angle as a right-handed turn about the
+/// spec's axis; the torso is at its load pose.
+fn forward_kinematics(robot: &Robot, angles: &[f32]) -> Vec<(Rotation, Vector)> {
+    // Per link: its rotation and the world image of the zero-pose origin.
+    let mut frames: Vec<(Rotation, Vector)> = Vec::new();
+    let mut joint = 0;
+    for link in &robot.links {
+        let Some(hinge) = link.hinge else {
+            frames.push((Rotation::IDENTITY, Vector::ZERO));
+            continue;
+        };
+        let (parent_rotation, parent_origin) = frames[link.parent];
+        let anchor = Vector::from(hinge.anchor);
+        let anchor_world = parent_origin + parent_rotation * anchor;
+        let rotation =
+            parent_rotation * Rotation::from_axis_angle(Vector::from(hinge.axis), angles[joint]);
+        frames.push((rotation, anchor_world - rotation * anchor));
+        joint += 1;
+    }
+    frames
+}
+
+#[test]
+fn joint_angles_turn_links_right_handed_about_the_spec_axes() {
+    let robots: [(Build, fn() -> Robot); 4] = [
+        (hopper, super::hopper::robot),
+        (walker2d, super::walker2d::robot),
+        (halfcheetah, super::halfcheetah::robot),
+        (ant, super::ant::robot),
+    ];
+    for (build, robot) in robots {
+        let robot = robot();
+        let mut env = build();
+        reset(&mut env, 9);
+        let frames = forward_kinematics(&robot, &env.joint_angles());
+        let mut primitives = Vec::new();
+        env.scene().unwrap().primitives(&mut primitives);
+        let expected: Vec<Vector> = robot
+            .links
+            .iter()
+            .zip(&frames)
+            .flat_map(|(link, &(rotation, origin))| {
+                link.shapes
+                    .iter()
+                    .flat_map(move |shape| match *shape {
+                        Shape::Capsule { a, b, .. } => vec![a, b],
+                        Shape::Sphere { center, .. } => vec![center],
+                    })
+                    .map(move |p| origin + rotation * Vector::from(p))
+            })
+            .collect();
+        let drawn: Vec<Vector> = primitives
+            .iter()
+            .flat_map(|p| match *p {
+                Primitive::Capsule { a, b, .. } => vec![a, b],
+                Primitive::Sphere { center, .. } => vec![center],
+            })
+            .map(Vector::from)
+            .collect();
+        assert_eq!(drawn.len(), expected.len(), "{}", robot.name);
+        for (d, e) in drawn.iter().zip(&expected) {
+            assert!((*d - *e).length() < 1e-5, "{}: {d:?} vs {e:?}", robot.name);
+        }
+    }
+}
+
+#[test]
+fn a_non_finite_action_ends_the_episode_and_reset_recovers() {
+    for (name, build, _, act_dim, _, _, _) in ENVS {
+        let mut env = build();
+        let mut obs = reset(&mut env, 0);
+        let outcome = env.step(&vec![f32::NAN; act_dim], &mut obs);
+        assert!(outcome.terminated, "{name}");
+        let fresh = reset(&mut env, 0);
+        let mut again = build();
+        assert_eq!(fresh, reset(&mut again, 0), "{name}");
+        let outcome = env.step(&vec![0.5; act_dim], &mut obs);
+        assert!(
+            obs.iter().all(|x| x.is_finite()) && outcome.reward.is_finite(),
+            "{name}"
+        );
     }
 }

@@ -233,9 +233,9 @@ impl Walker {
             .sum()
     }
 
-    /// Moves the torso by `offset` (world) and tilts it by `pitch` rad about +y, keeping the
-    /// joint angles; the next step's reward and termination see the new pose. For tests of the
-    /// alive rules on constructed states.
+    /// Moves the torso by `offset` (world; the planar robots ignore its y) and tilts it by
+    /// `pitch` rad about +y through its COM, keeping the joint angles; the next step's reward
+    /// and termination see the new pose. For tests on constructed states.
     pub fn displace_torso(&mut self, offset: [f32; 3], pitch: f32) {
         let torso = self.links[0].handle;
         let com = self.world.bodies[torso].center_of_mass();
@@ -317,7 +317,7 @@ impl Walker {
         for joint in &mut self.joints {
             let q = hinge_angle(mb, joint.link_id);
             let depth = (q - joint.range[1]).max(joint.range[0] - q);
-            let mode = if depth < LIMIT_RESTORE_DEPTH || std::env::var("TMP_SNAP").is_ok() {
+            let mode = if depth < LIMIT_RESTORE_DEPTH {
                 LimitMode::Restoring
             } else {
                 LimitMode::Sticking
@@ -636,8 +636,7 @@ impl Env for Walker {
             .expect("the torso is in the multibody");
         for joint in &mut self.joints {
             // Drawn in ordered-joint order, ignoring the limits (spec §1.5).
-            let mut angle = self.rng.random_range(-RESET_NOISE..RESET_NOISE);
-            if std::env::var("TMP_CLAMP").is_ok() { angle = angle.clamp(joint.range[0], joint.range[1]); }
+            let angle = self.rng.random_range(-RESET_NOISE..RESET_NOISE);
             let link = mb.link_mut(joint.link_id).unwrap();
             link.joint.apply_displacement(&[angle]);
             // The restored world has every limit in its built, restoring mode.
@@ -657,6 +656,7 @@ impl Env for Walker {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepOutcome {
+        assert_eq!(action.len(), self.joints.len(), "action length");
         self.apply_forces(action);
         self.update_limit_modes();
         let world = &mut self.world;
