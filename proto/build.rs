@@ -5,6 +5,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let protos = [
         "selftransfer/v1/common.proto",
         "selftransfer/v1/advisor.proto",
+        "selftransfer/v1/learner.proto",
         "tensorboard/event.proto",
     ];
     for p in &protos {

@@ -232,7 +232,10 @@ mod tests {
         assert!(r["steps_per_sec"].as_f64().unwrap() > 0.0);
         assert!(r["steps"].as_u64().unwrap() >= 64);
         let table = super::envs_table(&rows);
-        assert!(table.lines().nth(1).unwrap().starts_with("pendulum"), "{table}");
+        assert!(
+            table.lines().nth(1).unwrap().starts_with("pendulum"),
+            "{table}"
+        );
         assert!(super::envs(&["nope".to_owned()], 0.05).is_err());
         assert!(super::envs(&["pendulum".to_owned()], 0.0).is_err());
     }

@@ -1,10 +1,12 @@
 //! `selftransfer`: Self-Transfer reinforcement learning with Continuous Policy Intersection.
 
+mod actor_worker;
 mod advise;
 mod bench;
 mod bench_advisor;
 mod compare;
 mod config;
+mod learner_service;
 mod metrics;
 mod plot;
 mod render;
@@ -101,9 +103,15 @@ enum Command {
     /// Serve a frozen advisor over gRPC (selftransfer.v1.AdvisorService, the standard health
     /// service and server reflection; Prometheus metrics with --metrics-listen).
     Advisor(serve::AdvisorArgs),
+    /// Serve the central learner over gRPC (selftransfer.v1.LearnerService): the same learner
+    /// and run folder as `train`, fed by rollout workers.
+    Learner(learner_service::LearnerArgs),
+    /// A rollout worker: steps environments for a learner service, advised by an advisor
+    /// service.
+    Actor(actor_worker::ActorArgs),
     /// Send one intersection query to an advisor service and print the answer as JSON.
     Advise(advise::AdviseArgs),
-    /// Draw one episode from the side into an animated GIF (environments with a scene).
+    /// Draw episodes from the side into an animated GIF (environments with a scene).
     Render {
         #[arg(long)]
         env: String,
@@ -119,10 +127,13 @@ enum Command {
         /// Act with tanh(mean) instead of sampling.
         #[arg(long)]
         deterministic: bool,
-        /// The episode drawn is episode 0 of this seed, as in `eval --seed S`.
+        /// The episodes drawn are the first ones of this seed, as in `eval --seed S`.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Stop after this many steps (default: the environment's time limit).
+        /// Episodes drawn one after the other, with a short pause between them.
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Stop each episode after this many steps (default: the environment's time limit).
         #[arg(long)]
         max_steps: Option<u32>,
         /// Draw every k-th step (the control step is 0.0165 s: 2 gives about 30 frames/s).
@@ -349,6 +360,7 @@ fn run(cli: Cli) -> Result<()> {
             zero,
             deterministic,
             seed,
+            episodes,
             max_steps,
             frame_every,
             size,
@@ -362,8 +374,15 @@ fn run(cli: Cli) -> Result<()> {
             let env = selftransfer_envs::make(&env)?;
             let actor = load_policy(checkpoint.as_deref(), env.spec(), device)?;
             let choice = action_choice(random, zero, deterministic);
-            let (gif, mut summary) =
-                render::episode(env, actor.as_ref(), choice, seed, max_steps, &opts)?;
+            let (gif, mut summary) = render::episodes(
+                env,
+                actor.as_ref(),
+                choice,
+                seed,
+                episodes,
+                max_steps,
+                &opts,
+            )?;
             selftransfer_policy::io::write_atomic(&out, &gif)
                 .with_context(|| format!("writing {}", out.display()))?;
             summary.out = out.display().to_string();
@@ -371,11 +390,12 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&summary)?);
             } else {
                 println!(
-                    "{}: {} steps, return {:.2}{}, {} frames, {} bytes",
+                    "{}: {} episodes ({} terminated), {} steps, mean return {:.2}, {} frames, {} bytes",
                     summary.out,
+                    summary.episodes,
+                    summary.terminated,
                     summary.steps,
-                    summary.episode_return,
-                    if summary.terminated { " (terminated)" } else { "" },
+                    summary.mean_return,
                     summary.frames,
                     summary.bytes
                 );
@@ -394,6 +414,8 @@ fn run(cli: Cli) -> Result<()> {
         },
         Command::Advisor(args) => serve::advisor(args)?,
         Command::Advise(args) => advise::advise(args)?,
+        Command::Learner(args) => learner_service::learner(args)?,
+        Command::Actor(args) => actor_worker::actor(args)?,
         Command::Bench { command } => match command {
             BenchCommand::Advisor {
                 addr,

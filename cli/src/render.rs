@@ -1,4 +1,4 @@
-//! `selftransfer render`: one episode drawn from the side into an animated GIF.
+//! `selftransfer render`: episodes drawn from the side into an animated GIF.
 
 use std::path::Path;
 
@@ -15,11 +15,17 @@ use selftransfer_render::{EpisodeRecorder, RecordOptions, ViewConfig};
 pub struct RenderSummary {
     pub env: String,
     pub out: String,
+    pub episodes: usize,
+    /// Steps of all episodes.
     pub steps: u32,
     pub frames: u64,
+    /// Mean return over the episodes.
     #[serde(rename = "return")]
-    pub episode_return: f64,
-    pub terminated: bool,
+    pub mean_return: f64,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<u32>,
+    /// Episodes that ended in a terminal state (the others hit the step limit).
+    pub terminated: usize,
     pub bytes: usize,
     pub width: u32,
     pub height: u32,
@@ -67,12 +73,12 @@ pub fn check_out_path(out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// An error for environments that cannot be drawn, naming those that can.
 /// The env's drawable state (a closure cannot name the lifetime that ties it to `env`).
 fn scene_of<'a>(env: &'a dyn Env, name: &str) -> Result<&'a dyn Scene> {
     env.scene().ok_or_else(|| no_scene(name))
 }
 
+/// An error for environments that cannot be drawn, naming those that can.
 fn no_scene(name: &str) -> anyhow::Error {
     let drawable: Vec<&str> = selftransfer_envs::names()
         .into_iter()
@@ -88,19 +94,27 @@ fn no_scene(name: &str) -> anyhow::Error {
     )
 }
 
-/// Runs episode 0 of `seed` (the same episode as `eval --seed S --episodes 1`: same reset seed,
-/// same action generator) for at most `max_steps` steps and encodes it as a GIF in memory.
-pub fn episode(
+/// Pause after each episode but the last (the last frame holds `RecordOptions::hold_seconds`).
+const BETWEEN_EPISODES_SECONDS: f64 = 0.5;
+
+/// Runs the first `episodes` episodes of `seed` (the episodes of `eval --seed S`: same reset
+/// seeds, same action generator), each for at most `max_steps` steps, and encodes them one
+/// after the other as a GIF in memory.
+pub fn episodes(
     mut env: Box<dyn Env>,
     actor: Option<&GaussianActor>,
     choice: ActionChoice,
     seed: u64,
+    episodes: usize,
     max_steps: Option<u32>,
     opts: &RecordOptions,
 ) -> Result<(Vec<u8>, RenderSummary)> {
     let spec = env.spec().clone();
     if env.scene().is_none() {
         return Err(no_scene(spec.name));
+    }
+    if episodes == 0 {
+        bail!("--episodes must be positive");
     }
     let limit = match max_steps {
         Some(0) => bail!("--max-steps must be positive"),
@@ -119,31 +133,41 @@ pub fn episode(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut selector = ActionSelector::new(spec.act_dim());
     let mut rec = EpisodeRecorder::new(opts, Vec::new()).context("starting the GIF")?;
-    env.reset(Some(episode_seed(seed, 0)), &mut obs);
-    rec.capture(scene_of(env.as_ref(), spec.name)?, false)?;
-    let (mut steps, mut episode_return) = (0u32, 0.0);
-    let mut terminated;
-    loop {
-        selector.select(choice, actor, None, &obs, &mut rng, &mut action);
-        env_action.copy_from_slice(&action);
-        scale.to_env(&mut env_action);
-        let out = env.step(&env_action, &mut obs);
-        steps += 1;
-        episode_return += out.reward;
-        terminated = out.terminated;
-        let last = out.done() || steps >= limit;
-        rec.capture(scene_of(env.as_ref(), spec.name)?, last)?;
-        if last {
-            break;
+    let (mut returns, mut lengths, mut terminated) = (Vec::new(), Vec::new(), 0);
+    for k in 0..episodes {
+        if k > 0 {
+            rec.end_episode(BETWEEN_EPISODES_SECONDS);
         }
+        env.reset(Some(episode_seed(seed, k as u64)), &mut obs);
+        rec.capture(scene_of(env.as_ref(), spec.name)?, false)?;
+        let (mut steps, mut episode_return) = (0u32, 0.0);
+        loop {
+            selector.select(choice, actor, None, &obs, &mut rng, &mut action);
+            env_action.copy_from_slice(&action);
+            scale.to_env(&mut env_action);
+            let out = env.step(&env_action, &mut obs);
+            steps += 1;
+            episode_return += out.reward;
+            let last = out.done() || steps >= limit;
+            rec.capture(scene_of(env.as_ref(), spec.name)?, last)?;
+            if last {
+                terminated += usize::from(out.terminated);
+                break;
+            }
+        }
+        returns.push(episode_return);
+        lengths.push(steps);
     }
     let (bytes, frames) = rec.finish().context("finishing the GIF")?;
     let summary = RenderSummary {
         env: spec.name.to_owned(),
         out: String::new(),
-        steps,
+        episodes,
+        steps: lengths.iter().sum(),
         frames,
-        episode_return,
+        mean_return: returns.iter().sum::<f64>() / episodes as f64,
+        returns,
+        lengths,
         terminated,
         bytes: bytes.len(),
         width: opts.view.width,
@@ -188,7 +212,12 @@ mod tests {
         assert!(e.to_string().contains(".gif"), "{e}");
         let folder = dir.path().join("d.gif");
         std::fs::create_dir(&folder).unwrap();
-        assert!(check_out_path(&folder).unwrap_err().to_string().contains("folder"));
+        assert!(
+            check_out_path(&folder)
+                .unwrap_err()
+                .to_string()
+                .contains("folder")
+        );
         let file = dir.path().join("f");
         std::fs::write(&file, b"").unwrap();
         let e = check_out_path(&file.join("x/a.gif")).unwrap_err();
@@ -253,27 +282,42 @@ mod tests {
     }
 
     #[test]
-    fn an_episode_becomes_a_gif_until_it_ends() {
+    fn episodes_become_a_gif_until_they_end() {
         let opts = options((160, 120), 2).unwrap();
-        let (bytes, s) = episode(Ball::boxed(9), None, ActionChoice::Zero, 3, None, &opts).unwrap();
-        assert_eq!((s.steps, s.frames, s.terminated), (9, 6, true));
-        assert_eq!(s.episode_return, 0.0);
+        let run = |choice, n, max, end| {
+            episodes(Ball::boxed(end), None, choice, 3, n, max, &opts).unwrap()
+        };
+        let (bytes, s) = run(ActionChoice::Zero, 1, None, 9);
+        assert_eq!((s.steps, s.frames, s.terminated), (9, 6, 1));
+        assert_eq!(s.mean_return, 0.0);
         assert_eq!(bytes.len(), s.bytes);
         assert_eq!(&bytes[..6], b"GIF89a");
-        let (again, _) =
-            episode(Ball::boxed(9), None, ActionChoice::Zero, 3, None, &opts).unwrap();
-        assert_eq!(bytes, again, "deterministic");
-        // --max-steps cuts the episode.
-        let (_, s) = episode(Ball::boxed(50), None, ActionChoice::Random, 3, Some(4), &opts).unwrap();
-        assert_eq!((s.steps, s.frames, s.terminated), (4, 3, false));
-        assert!(episode(Ball::boxed(5), None, ActionChoice::Zero, 3, Some(0), &opts).is_err());
+        assert_eq!(
+            bytes,
+            run(ActionChoice::Zero, 1, None, 9).0,
+            "deterministic"
+        );
+        // --max-steps cuts each episode.
+        let s = run(ActionChoice::Random, 1, Some(4), 50).1;
+        assert_eq!((s.steps, s.frames, s.terminated), (4, 3, 0));
+        // Three episodes of 5 steps: 4 frames each.
+        let s = run(ActionChoice::Zero, 3, None, 5).1;
+        assert_eq!(
+            (s.episodes, s.steps, s.frames, s.terminated),
+            (3, 15, 12, 3)
+        );
+        assert_eq!(s.lengths, [5, 5, 5]);
+        for (n, max) in [(1, Some(0)), (0, None)] {
+            let r = episodes(Ball::boxed(5), None, ActionChoice::Zero, 3, n, max, &opts);
+            assert!(r.is_err());
+        }
     }
 
     #[test]
     fn an_env_without_a_scene_is_a_clear_error() {
         let env = selftransfer_envs::make("pendulum").unwrap();
         let opts = RecordOptions::default();
-        let e = episode(env, None, ActionChoice::Random, 0, None, &opts).unwrap_err();
+        let e = episodes(env, None, ActionChoice::Random, 0, 1, None, &opts).unwrap_err();
         assert!(e.to_string().contains("has no scene"), "{e}");
     }
 }

@@ -42,142 +42,156 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
-pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
-    let out = &opts.out;
-    let ckpt_root = out.join("checkpoints");
-    if !opts.resume && checkpoint::latest(&ckpt_root).is_some() {
-        bail!(
-            "{} already holds a run; pass --resume {} to continue it or choose another --out",
-            out.display(),
-            out.display()
-        );
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    selftransfer_policy::io::write_atomic(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
+/// The learner side of a run, shared by the embedded `train` loop and the learner service: the
+/// SAC learner, the Self-Transfer schedule, the run folder (config, metrics, diagnostics,
+/// TensorBoard, checkpoints, plot) and resumption.
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub out: PathBuf,
+    pub learner: Learner,
+    /// The advisor in use: loaded from a file, or frozen by Self-Transfer.
+    pub advisor: Option<AdvisorPolicy>,
+    pub spec: selftransfer_envs::EnvSpec,
+    /// How advised actions are chosen (`None` for plain SAC).
+    pub intersection: Option<Params>,
+    state: LoopState,
+    self_transfer: bool,
+    ckpt_root: PathBuf,
+    episodes_log: CsvLog<EpisodeRow>,
+    diagnostics_log: CsvLog<DiagnosticsRow>,
+    tb: EventWriter,
+    recent: Vec<f64>,
+    started: Instant,
+    wall_before: f64,
+    steps_before: u64,
+    diag_every: u64,
+}
 
-    if cfg.threads > 0 {
-        tch::set_num_threads(cfg.threads as i32);
-    }
-    let device = parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
-    let env = selftransfer_envs::make(&cfg.env)?;
-    let spec = env.spec().clone();
-    let scale = ActionScale::new(
-        spec.action_space.low.clone(),
-        spec.action_space.high.clone(),
-    );
-    let mut learner = Learner::new(cfg.sac.clone(), spec.obs_dim(), scale, cfg.seed, device);
-
-    let mut state = LoopState {
-        actor_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x00ac_700a),
-        wall_s: 0.0,
-        next_checkpoint: cfg.checkpoint_every_steps,
-    };
-    // The advisor: loaded from a file (advises from the first step), or frozen by Self-Transfer.
-    let mut advisor = match &cfg.advisor {
-        Some(path) => Some(AdvisorPolicy::load(path, spec.obs_dim(), device)?),
-        None => None,
-    };
-    if let Some(a) = &advisor
-        && a.act_dim() != spec.act_dim()
-    {
-        bail!(
-            "the advisor has {} action dimensions, {} has {}",
-            a.act_dim(),
-            cfg.env,
-            spec.act_dim()
-        );
-    }
-    let mut resumed_from = None;
-    if opts.resume
-        && let Some(dir) = checkpoint::latest(&ckpt_root)
-    {
-        let restored = checkpoint::load(&dir, &mut learner)?;
-        state = serde_json::from_value(restored.extra).context("checkpoint's loop state")?;
-        if cfg.advisor.is_none() {
-            advisor = restored.advisor.map(AdvisorPolicy::Native);
+impl Trainer {
+    /// Creates the run folder (or resumes the run in it) and the learner.
+    pub fn open(cfg: &TrainConfig, opts: &RunOptions) -> Result<Self> {
+        let out = &opts.out;
+        let ckpt_root = out.join("checkpoints");
+        if !opts.resume && checkpoint::latest(&ckpt_root).is_some() {
+            bail!(
+                "{} already holds a run; pass --resume {} to continue it or choose another --out",
+                out.display(),
+                out.display()
+            );
         }
-        resumed_from = Some(dir);
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        selftransfer_policy::io::write_atomic(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
+
+        if cfg.threads > 0 {
+            tch::set_num_threads(cfg.threads as i32);
+        }
+        let device = parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
+        let spec = selftransfer_envs::make(&cfg.env)?.spec().clone();
+        let scale = ActionScale::new(
+            spec.action_space.low.clone(),
+            spec.action_space.high.clone(),
+        );
+        let mut learner = Learner::new(cfg.sac.clone(), spec.obs_dim(), scale, cfg.seed, device);
+
+        let mut state = LoopState {
+            actor_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x00ac_700a),
+            wall_s: 0.0,
+            next_checkpoint: cfg.checkpoint_every_steps,
+        };
+        // The advisor: loaded from a file (advises from the first step), or frozen by
+        // Self-Transfer.
+        let mut advisor = match &cfg.advisor {
+            Some(path) => Some(AdvisorPolicy::load(path, spec.obs_dim(), device)?),
+            None => None,
+        };
+        if let Some(a) = &advisor
+            && a.act_dim() != spec.act_dim()
+        {
+            bail!(
+                "the advisor has {} action dimensions, {} has {}",
+                a.act_dim(),
+                cfg.env,
+                spec.act_dim()
+            );
+        }
+        if opts.resume
+            && let Some(dir) = checkpoint::latest(&ckpt_root)
+        {
+            let restored = checkpoint::load(&dir, &mut learner)?;
+            state = serde_json::from_value(restored.extra).context("checkpoint's loop state")?;
+            if cfg.advisor.is_none() {
+                advisor = restored.advisor.map(AdvisorPolicy::Native);
+            }
+            let c = &learner.counters;
+            tracing::info!(checkpoint = %dir.display(), steps = c.env_steps, episodes = c.episodes, "resumed");
+        }
+        let intersection = cfg.method.intersection().map(|method| Params {
+            method,
+            candidates: cfg.candidates,
+            psi: cfg.psi,
+        });
+        let counters = learner.counters.clone();
+        let keep_episode = |r: &EpisodeRow| r.episode < counters.episodes;
+        let keep_update = |r: &DiagnosticsRow| r.update <= counters.updates;
+        let episodes_log = CsvLog::open(&out.join("metrics.csv"), Some(&keep_episode))?;
+        let diagnostics_log = CsvLog::open(&out.join("diagnostics.csv"), Some(&keep_update))?;
+        let tb = EventWriter::create(&out.join("tb"))?;
+        let recent: Vec<f64> = read_rows::<EpisodeRow>(&out.join("metrics.csv"))
+            .unwrap_or_default()
+            .into_iter()
+            .map(|r| r.episode_return)
+            .collect();
+        tracing::info!(env = %cfg.env, method = ?cfg.method, seed = cfg.seed, steps = cfg.steps, out = %out.display(), "training");
+        Ok(Self {
+            cfg: cfg.clone(),
+            out: out.clone(),
+            wall_before: state.wall_s,
+            steps_before: learner.counters.env_steps,
+            learner,
+            advisor,
+            spec,
+            intersection,
+            state,
+            self_transfer: intersection.is_some() && cfg.advisor.is_none(),
+            ckpt_root,
+            episodes_log,
+            diagnostics_log,
+            tb,
+            recent,
+            started: Instant::now(),
+            diag_every: cfg.diagnostics_every_updates.max(1),
+        })
     }
-    let intersection = cfg.method.intersection().map(|method| Params {
-        method,
-        candidates: cfg.candidates,
-        psi: cfg.psi,
-    });
-    let self_transfer = intersection.is_some() && cfg.advisor.is_none();
-    let counters = learner.counters.clone();
-    let keep_episode = |r: &EpisodeRow| r.episode < counters.episodes;
-    let keep_update = |r: &DiagnosticsRow| r.update <= counters.updates;
-    let mut episodes_log = CsvLog::open(&out.join("metrics.csv"), Some(&keep_episode))?;
-    let mut diagnostics_log = CsvLog::open(&out.join("diagnostics.csv"), Some(&keep_update))?;
-    let mut tb = EventWriter::create(&out.join("tb"))?;
-    let mut recent: Vec<f64> = read_rows::<EpisodeRow>(&out.join("metrics.csv"))
-        .unwrap_or_default()
-        .into_iter()
-        .map(|r| r.episode_return)
-        .collect();
 
-    if let Some(dir) = &resumed_from {
-        tracing::info!(checkpoint = %dir.display(), steps = counters.env_steps, episodes = counters.episodes, "resumed");
-    }
-    tracing::info!(env = %cfg.env, method = ?cfg.method, seed = cfg.seed, steps = cfg.steps, out = %out.display(), "training");
-
-    let bar = if opts.progress {
-        ProgressBar::new(cfg.steps)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps | {msg} (eta {eta})",
-        )
-        .unwrap(),
-    );
-    bar.set_position(learner.counters.env_steps);
-
-    let mut rollout = Rollout::new(env, cfg.seed, learner.counters.episodes);
-    let mut selector = ActionSelector::new(spec.act_dim());
-    let mut advice = EpisodeAdvice::default();
-    let started = Instant::now();
-    let wall_before = state.wall_s;
-    let steps_before = learner.counters.env_steps;
-    let diag_every = cfg.diagnostics_every_updates.max(1);
-
-    while learner.counters.env_steps < cfg.steps {
-        let choice = match (learner.in_random_phase(), intersection, &advisor) {
+    /// How the next action is chosen: uniformly during the random phase, then advised when
+    /// there is an advisor and a method, else by the learner's policy.
+    pub fn choice(&self) -> ActionChoice {
+        match (
+            self.learner.in_random_phase(),
+            self.intersection,
+            &self.advisor,
+        ) {
             (true, _, _) => ActionChoice::Random,
             (false, Some(params), Some(_)) => ActionChoice::Advised(params),
             _ => ActionChoice::Stochastic,
-        };
-        let (obs, action) = rollout.obs_and_action_mut();
-        let decision = selector.select(
-            choice,
-            Some(&learner.sac.actor),
-            advisor.as_ref(),
-            obs,
-            &mut state.actor_rng,
-            action,
-        );
-        advice.record(
-            decision.source,
-            decision.outcome.and_then(|o| o.accepted_index),
-        );
-        let episode_end = rollout.step(|r| {
-            learner.insert(&Transition {
-                obs: r.obs,
-                action: r.action,
-                reward: r.reward as f32,
-                next_obs: r.next_obs,
-                terminated: r.terminated,
-            });
-            r.episode_end
-        });
+        }
+    }
 
+    pub fn done(&self) -> bool {
+        self.learner.counters.env_steps >= self.cfg.steps
+    }
+
+    /// Runs the gradient updates that the rate limiter says are due, logging diagnostics every
+    /// K updates.
+    pub fn train_due(&mut self) -> Result<()> {
+        let learner = &mut self.learner;
         let due = learner.updates_due();
         let updates = learner.counters.updates;
-        let want_stats = due > 0 && (updates + due) / diag_every > updates / diag_every;
+        let every = self.diag_every;
+        let want_stats = due > 0 && (updates + due) / every > updates / every;
         if let Some(s) = learner.train_due(want_stats) {
             let c = &learner.counters;
-            diagnostics_log.write(&DiagnosticsRow {
+            self.diagnostics_log.write(&DiagnosticsRow {
                 update: c.updates,
                 step: c.env_steps,
                 critic_loss: s.critic_loss,
@@ -187,7 +201,7 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
                 entropy: s.entropy,
                 q_mean: s.q_mean,
             })?;
-            tb.scalars(
+            self.tb.scalars(
                 c.env_steps as i64,
                 &[
                     ("losses/critic", s.critic_loss),
@@ -199,105 +213,184 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
                 ],
             )?;
         }
+        Ok(())
+    }
+
+    pub fn steps_per_sec(&self) -> f64 {
+        (self.learner.counters.env_steps - self.steps_before) as f64
+            / self.started.elapsed().as_secs_f64().max(1e-9)
+    }
+
+    pub fn last_mean_return(&self, n: usize) -> f64 {
+        last_mean(&self.recent, n)
+    }
+
+    /// Books a finished episode: its metrics row, the Self-Transfer step (returns true when
+    /// the actor was just frozen into a new advisor, now in `self.advisor`) and a checkpoint
+    /// when one is due.
+    pub fn end_episode(
+        &mut self,
+        episode_return: f64,
+        length: u32,
+        advice: &EpisodeAdvice,
+    ) -> Result<bool> {
+        let episode = self.learner.counters.episodes;
+        self.learner.end_episode();
+        let wall_s = self.wall_before + self.started.elapsed().as_secs_f64();
+        let c = self.learner.counters.clone();
+        self.episodes_log.write(&EpisodeRow {
+            episode,
+            step: c.env_steps,
+            episode_return,
+            length,
+            wall_s,
+            advisor_share: advice.share(),
+            mean_accepted_index: advice.mean_accepted_index(),
+            advisor_version: c.generation,
+        })?;
+        let mut switched = false;
+        if self.self_transfer
+            && let Some(frozen) = self
+                .learner
+                .self_transfer_step(&self.cfg.self_transfer, self.cfg.seed)
+        {
+            tracing::info!(
+                episode = c.episodes,
+                step = c.env_steps,
+                generation = self.learner.counters.generation,
+                "froze the actor into the advisor and reset the agent"
+            );
+            self.advisor = Some(AdvisorPolicy::Native(frozen));
+            switched = true;
+        }
+        let sps = self.steps_per_sec();
+        self.tb.scalars(
+            c.env_steps as i64,
+            &[
+                ("charts/episode_return", episode_return),
+                ("charts/episode_length", f64::from(length)),
+                ("charts/sps", sps),
+            ],
+        )?;
+        self.recent.push(episode_return);
+        if c.env_steps >= self.state.next_checkpoint || c.env_steps >= self.cfg.steps {
+            while self.state.next_checkpoint <= c.env_steps {
+                self.state.next_checkpoint += self.cfg.checkpoint_every_steps.max(1);
+            }
+            self.state.wall_s = wall_s;
+            self.checkpoint()?;
+            self.tb.flush()?;
+        }
+        Ok(switched)
+    }
+
+    fn checkpoint(&self) -> Result<()> {
+        save_checkpoint(
+            &self.ckpt_root,
+            &self.learner,
+            own_advisor(&self.cfg, &self.advisor),
+            &self.state,
+            self.cfg.keep_checkpoints,
+        )
+    }
+
+    /// Writes the final actor, a last checkpoint (unless one was just written) and the plot.
+    pub fn finish(&mut self) -> Result<TrainSummary> {
+        self.tb.flush()?;
+        let cfg = self.cfg.clone();
+        let wall_s = self.wall_before + self.started.elapsed().as_secs_f64();
+        self.learner.sac.actor.save_snapshot(
+            &self.out.join("actor.st"),
+            self.learner.counters.updates,
+            &format!("{} {} seed {}", cfg.env, cfg.method.name(), cfg.seed),
+        )?;
+        let steps = self.learner.counters.env_steps;
+        if checkpoint::latest(&self.ckpt_root)
+            .is_none_or(|d| !d.ends_with(format!("step-{steps:010}")))
+        {
+            self.state.wall_s = wall_s;
+            self.checkpoint()?;
+        }
+        plot_run(
+            &self.out,
+            &format!("{} / {} / seed {}", cfg.env, cfg.method.name(), cfg.seed),
+        )?;
+        let c = &self.learner.counters;
+        Ok(TrainSummary {
+            episodes: c.episodes,
+            env_steps: c.env_steps,
+            updates: c.updates,
+            last10_mean_return: last_mean(&self.recent, 10),
+            wall_s,
+            steps_per_sec: self.steps_per_sec(),
+        })
+    }
+}
+
+/// The embedded run: one rollout and the learner in one process.
+pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
+    let mut trainer = Trainer::open(cfg, opts)?;
+    let bar = if opts.progress {
+        ProgressBar::new(cfg.steps)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps | {msg} (eta {eta})",
+        )
+        .unwrap(),
+    );
+    bar.set_position(trainer.learner.counters.env_steps);
+
+    let env = selftransfer_envs::make(&cfg.env)?;
+    let mut rollout = Rollout::new(env, cfg.seed, trainer.learner.counters.episodes);
+    let mut selector = ActionSelector::new(trainer.spec.act_dim());
+    let mut advice = EpisodeAdvice::default();
+
+    while !trainer.done() {
+        let choice = trainer.choice();
+        let (obs, action) = rollout.obs_and_action_mut();
+        let decision = selector.select(
+            choice,
+            Some(&trainer.learner.sac.actor),
+            trainer.advisor.as_ref(),
+            obs,
+            &mut trainer.state.actor_rng,
+            action,
+        );
+        advice.record(
+            decision.source,
+            decision.outcome.and_then(|o| o.accepted_index),
+        );
+        let learner = &mut trainer.learner;
+        let episode_end = rollout.step(|r| {
+            learner.insert(&Transition {
+                obs: r.obs,
+                action: r.action,
+                reward: r.reward as f32,
+                next_obs: r.next_obs,
+                terminated: r.terminated,
+            });
+            r.episode_end
+        });
+        trainer.train_due()?;
         bar.inc(1);
 
         if let Some(end) = episode_end {
-            learner.end_episode();
-            let wall_s = wall_before + started.elapsed().as_secs_f64();
-            let c = learner.counters.clone();
-            episodes_log.write(&EpisodeRow {
-                episode: end.episode,
-                step: c.env_steps,
-                episode_return: end.episode_return,
-                length: end.length,
-                wall_s,
-                advisor_share: advice.share(),
-                mean_accepted_index: advice.mean_accepted_index(),
-                advisor_version: c.generation,
-            })?;
+            trainer.end_episode(end.episode_return, end.length, &advice)?;
             advice = EpisodeAdvice::default();
-            if self_transfer
-                && let Some(frozen) = learner.self_transfer_step(&cfg.self_transfer, cfg.seed)
-            {
-                tracing::info!(
-                    episode = c.episodes,
-                    step = c.env_steps,
-                    generation = learner.counters.generation,
-                    "froze the actor into the advisor and reset the agent"
-                );
-                advisor = Some(AdvisorPolicy::Native(frozen));
-            }
-            let sps =
-                (c.env_steps - steps_before) as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            tb.scalars(
-                c.env_steps as i64,
-                &[
-                    ("charts/episode_return", end.episode_return),
-                    ("charts/episode_length", f64::from(end.length)),
-                    ("charts/sps", sps),
-                ],
-            )?;
-            recent.push(end.episode_return);
             bar.set_message(format!(
                 "ep {} | return {:.1} (last 10: {:.1}) | {:.0} steps/s",
-                c.episodes,
+                trainer.learner.counters.episodes,
                 end.episode_return,
-                last_mean(&recent, 10),
-                sps
+                trainer.last_mean_return(10),
+                trainer.steps_per_sec()
             ));
-
-            if c.env_steps >= state.next_checkpoint || c.env_steps >= cfg.steps {
-                while state.next_checkpoint <= c.env_steps {
-                    state.next_checkpoint += cfg.checkpoint_every_steps.max(1);
-                }
-                state.wall_s = wall_s;
-                save_checkpoint(
-                    &ckpt_root,
-                    &learner,
-                    own_advisor(cfg, &advisor),
-                    &state,
-                    cfg.keep_checkpoints,
-                )?;
-                tb.flush()?;
-            }
         }
     }
     bar.finish();
-    tb.flush()?;
-
-    let wall_s = wall_before + started.elapsed().as_secs_f64();
-    learner.sac.actor.save_snapshot(
-        &out.join("actor.st"),
-        learner.counters.updates,
-        &format!("{} {} seed {}", cfg.env, cfg.method.name(), cfg.seed),
-    )?;
-    if checkpoint::latest(&ckpt_root)
-        .is_none_or(|d| !d.ends_with(format!("step-{:010}", learner.counters.env_steps)))
-    {
-        state.wall_s = wall_s;
-        save_checkpoint(
-            &ckpt_root,
-            &learner,
-            own_advisor(cfg, &advisor),
-            &state,
-            cfg.keep_checkpoints,
-        )?;
-    }
-    plot_run(
-        out,
-        &format!("{} / {} / seed {}", cfg.env, cfg.method.name(), cfg.seed),
-    )?;
-
-    let c = &learner.counters;
-    Ok(TrainSummary {
-        episodes: c.episodes,
-        env_steps: c.env_steps,
-        updates: c.updates,
-        last10_mean_return: last_mean(&recent, 10),
-        wall_s,
-        steps_per_sec: (c.env_steps - steps_before) as f64
-            / started.elapsed().as_secs_f64().max(1e-9),
-    })
+    trainer.finish()
 }
 
 fn save_checkpoint(
@@ -325,7 +418,7 @@ fn own_advisor<'a>(
 
 /// Per-episode record of how actions were chosen.
 #[derive(Default)]
-struct EpisodeAdvice {
+pub struct EpisodeAdvice {
     steps: u64,
     advisor_steps: u64,
     accepted: u64,
@@ -333,7 +426,7 @@ struct EpisodeAdvice {
 }
 
 impl EpisodeAdvice {
-    fn record(&mut self, source: ActionSource, accepted_index: Option<u32>) {
+    pub fn record(&mut self, source: ActionSource, accepted_index: Option<u32>) {
         self.steps += 1;
         if source == ActionSource::Advisor {
             self.advisor_steps += 1;

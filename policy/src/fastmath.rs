@@ -13,6 +13,9 @@
 //! `sin`/`cos` of the Box–Muller angle 1e-7 absolute. The polynomials are Cephes' (S. Moshier)
 //! single-precision minimax fits.
 
+// Lane loops index several arrays by the lane number: the idiom LLVM vectorises best.
+#![allow(clippy::needless_range_loop)]
+
 /// Lanes per vector: 16 `f32` fill one AVX-512 register (two AVX2 registers).
 pub const W: usize = 16;
 
@@ -41,40 +44,39 @@ pub fn ln_pos<const FMA: bool>(x: f32) -> f32 {
     p = fma::<FMA>(p, f, -1.666_805_8e-1);
     p = fma::<FMA>(p, f, 2.000_071_4e-1);
     p = fma::<FMA>(p, f, -2.499_999_4e-1);
-    p = fma::<FMA>(p, f, 3.333_333_1e-1);
+    p = fma::<FMA>(p, f, 3.333333e-1);
     let mut y = p * f * z;
     y = fma::<FMA>(e, -2.121_944_4e-4, y);
     y = fma::<FMA>(z, -0.5, y);
     fma::<FMA>(e, 0.693_359_4, f + y)
 }
 
-/// `-2 ln x` for `x` in (0, 1] (Box–Muller's squared radius), the same reduction and Cephes
-/// polynomial as `ln_pos`, with the factor -2 folded in: `-2 ln x = -2 e ln 2 - 2 f +
-/// f^2 (1 - 2 f P(f))`.
+/// `-ln x` for `x` in (0, 1] (half Box–Muller's squared radius): the same reduction and
+/// Cephes polynomial as `ln_pos`, rearranged as `-ln x = -e ln 2 - f + f^2 (1/2 - f P(f))`.
 #[inline(always)]
-pub fn neg2_ln<const FMA: bool>(x: f32) -> f32 {
+pub fn neg_ln<const FMA: bool>(x: f32) -> f32 {
     let t = x.to_bits().wrapping_sub(0x3f35_04f3);
     let e = ((t as i32) >> 23) as f32;
     let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
     let f = m - 1.0;
     let z = f * f;
-    // -2 P(f), Cephes' coefficients times -2 (exact).
-    let mut p = -1.407_536_7e-1;
-    p = fma::<FMA>(p, f, 2.302_922_2e-1);
-    p = fma::<FMA>(p, f, -2.335_399_8e-1);
-    p = fma::<FMA>(p, f, 2.484_028_2e-1);
-    p = fma::<FMA>(p, f, -2.849_864_6e-1);
-    p = fma::<FMA>(p, f, 3.333_611_5e-1);
-    p = fma::<FMA>(p, f, -4.000_143e-1);
-    p = fma::<FMA>(p, f, 4.999_998_8e-1);
-    p = fma::<FMA>(p, f, -6.666_666_2e-1);
-    let w = fma::<FMA>(p, f, 1.0);
-    let a = fma::<FMA>(f, -2.0, e * (-2.0 * std::f32::consts::LN_2));
+    // -P(f), Cephes' coefficients negated.
+    let mut p = -7.037_683_6e-2;
+    p = fma::<FMA>(p, f, 1.151_461_1e-1);
+    p = fma::<FMA>(p, f, -1.167_699_9e-1);
+    p = fma::<FMA>(p, f, 1.242_014_1e-1);
+    p = fma::<FMA>(p, f, -1.424_932_3e-1);
+    p = fma::<FMA>(p, f, 1.666_805_8e-1);
+    p = fma::<FMA>(p, f, -2.000_071_4e-1);
+    p = fma::<FMA>(p, f, 2.499_999_4e-1);
+    p = fma::<FMA>(p, f, -3.333333e-1);
+    let w = fma::<FMA>(p, f, 0.5);
+    let a = fma::<FMA>(e, -std::f32::consts::LN_2, -f);
     fma::<FMA>(z, w, a)
 }
 
-/// `exp(x)` for `x <= 0` (no checks): `x` is clamped to -87 (the result stays a normal float
-/// >= 1.6e-38); then `x = k ln 2 + r`, `|r| <= ln 2 / 2`, Cephes' `expf` polynomial for `e^r`
+/// `exp(x)` for `x <= 0` (no checks): `x` is clamped to -87 (so the result stays a normal
+/// float, at least 1.6e-38); then `x = k ln 2 + r`, `|r| <= ln 2 / 2`, Cephes' `expf` polynomial for `e^r`
 /// and `2^k` put into the exponent bits.
 #[inline(always)]
 pub fn exp_le0<const FMA: bool>(x: f32) -> f32 {
@@ -90,7 +92,7 @@ pub fn exp_le0<const FMA: bool>(x: f32) -> f32 {
     p = fma::<FMA>(p, r, 8.333_452e-3);
     p = fma::<FMA>(p, r, 4.166_579_6e-2);
     p = fma::<FMA>(p, r, 1.666_666_5e-1);
-    p = fma::<FMA>(p, r, 5.000_000_1e-1);
+    p = fma::<FMA>(p, r, 5e-1);
     let y = fma::<FMA>(p, r * r, r) + 1.0;
     y * f32::from_bits(k_bits.wrapping_add(127) << 23)
 }
@@ -99,20 +101,37 @@ pub fn exp_le0<const FMA: bool>(x: f32) -> f32 {
 /// -126, split as `k + f` with `k` the nearest integer and `|f| <= 1/2`, and `2^f` is a degree-5
 /// minimax polynomial (relative error 9.2e-8 before rounding). The kernel uses it for the
 /// Jacobian factors `1 + e^{-2|u|}`, where it is added to 1.
+#[cfg(test)]
 #[inline(always)]
 pub fn exp2_le0<const FMA: bool>(y: f32) -> f32 {
+    let (p, scale) = exp2_parts::<FMA>(y);
+    p * scale
+}
+
+/// `1 + 2^y` for `y <= 0`, as `exp2_le0` with the addition fused.
+#[inline(always)]
+pub fn one_plus_exp2_le0<const FMA: bool>(y: f32) -> f32 {
+    let (p, scale) = exp2_parts::<FMA>(y);
+    fma::<FMA>(p, scale, 1.0)
+}
+
+/// `2^f` and `2^k` of `y = k + f` (`exp2_le0`).
+#[inline(always)]
+#[allow(clippy::approx_constant)] // the linear coefficient is a minimax fit, not ln 2
+
+fn exp2_parts<const FMA: bool>(y: f32) -> (f32, f32) {
     // 1.5 * 2^23 + 127: adding it rounds to an integer and leaves k + 127 in the low bits.
     const MAGIC: f32 = 12_583_039.0;
     let y = y.max(-126.0);
     let kf = y + MAGIC;
     let f = y - (kf - MAGIC);
     let mut p = 1.326_472_7e-3;
-    p = fma::<FMA>(p, f, 9.671_512_7e-3);
+    p = fma::<FMA>(p, f, 9.671513e-3);
     p = fma::<FMA>(p, f, 5.550_733_7e-2);
     p = fma::<FMA>(p, f, 2.402_224_2e-1);
-    p = fma::<FMA>(p, f, 6.931_469_8e-1);
+    p = fma::<FMA>(p, f, 6.93147e-1);
     p = fma::<FMA>(p, f, 1.0);
-    p * f32::from_bits(kf.to_bits() << 23)
+    (p, f32::from_bits(kf.to_bits() << 23))
 }
 
 /// `(sin phi, cos phi)` for `|phi| <= pi / 4`, Cephes' `sinf`/`cosf` polynomials.
@@ -130,27 +149,38 @@ fn sincos_octant<const FMA: bool>(phi: f32) -> (f32, f32) {
     (s, c)
 }
 
-/// `(sin, cos)` of the angle `theta(x) = (pi / 2) (q + r / 2^30)` where `q = x >> 30` is a
-/// quarter turn and `r` the low 30 bits of `x` read as a signed number in [-2^29, 2^29): as `x`
-/// runs over all 2^32 values, `theta` steps through the whole circle in steps of 2 pi / 2^32,
-/// so a uniform `x` gives a uniform angle. The reduction is exact, in integers.
+/// `sqrt(2) (cos psi, sin psi)` for a uniform angle `psi` given by 32 random bits: the low 30
+/// bits, read as a signed number `r`, give `delta = (r + 1/2) pi / 2^31` in [-pi/4, pi/4)
+/// and `psi0 = pi/4 + delta` in (0, pi/2); bits 31 and 30 flip the signs of the two coordinates (reflections of the quarter
+/// circle onto the other three). Then `sqrt(2) cos psi0 = cos delta - sin delta` and
+/// `sqrt(2) sin psi0 = cos delta + sin delta`, so only `|delta| <= pi/4` needs polynomials. As
+/// `x` runs over all 2^32 values, `psi` visits the 2^32 midpoints `(j + 1/2) 2 pi / 2^32` of the
+/// circle once each (up to the f32 rounding of `delta`).
 #[inline(always)]
-pub fn sincos_turns<const FMA: bool>(x: u32) -> (f32, f32) {
-    let phi = ((x << 2) as i32) as f32 * (std::f32::consts::FRAC_PI_2 / 4_294_967_296.0);
-    let (s, c) = sincos_octant::<FMA>(phi);
-    // Rotate by q quarter turns: q = 1 maps (s, c) to (c, -s), q = 2 to (-s, -c), q = 3 to
-    // (-c, s); bit 30 of x is q's low bit, bit 31 its high bit.
-    let odd = x & (1 << 30) != 0;
-    let (s, c) = if odd { (c, s) } else { (s, c) };
-    let s = f32::from_bits(s.to_bits() ^ (x & 0x8000_0000));
-    let c = f32::from_bits(c.to_bits() ^ ((x ^ (x << 1)) & 0x8000_0000));
-    (s, c)
+pub fn circle_point<const FMA: bool>(x: u32) -> (f32, f32) {
+    // (r + 1/2) pi / 2^31 for the signed 30-bit r: the half step makes the set of angles
+    // symmetric under the reflections.
+    const STEP: f32 = std::f32::consts::FRAC_PI_4 / 2_147_483_648.0;
+    let delta = fma::<FMA>(((x << 2) as i32) as f32, STEP, 2.0 * STEP);
+    let (s, c) = sincos_octant::<FMA>(delta);
+    let (a, b) = (c - s, c + s);
+    let a = f32::from_bits(a.to_bits() ^ (x & 0x8000_0000));
+    let b = f32::from_bits(b.to_bits() ^ ((x << 1) & 0x8000_0000));
+    (a, b)
 }
 
-/// The angle `sincos_turns` computes for `x`, in f64 (for tests).
+/// The angle `circle_point` stands for, in f64 (for tests).
 #[cfg(test)]
-fn turns_angle(x: u32) -> f64 {
-    std::f64::consts::FRAC_PI_2 * (f64::from(x >> 30) + f64::from((x << 2) as i32) / 4_294_967_296.0)
+fn circle_angle(x: u32) -> f64 {
+    use std::f64::consts::{FRAC_PI_4, PI};
+    let psi0 = FRAC_PI_4 + FRAC_PI_4 * (f64::from((x << 2) as i32) + 2.0) / 2_147_483_648.0;
+    // Flip the cosine's sign: psi -> pi - psi; the sine's: psi -> -psi.
+    let psi = if x & 0x8000_0000 != 0 {
+        PI - psi0
+    } else {
+        psi0
+    };
+    if x & 0x4000_0000 != 0 { -psi } else { psi }
 }
 
 /// Uniform in (0, 1] from 31 random bits, `(k + 1/2) 2^-31` rounded to `f32`: fine near 0, so
@@ -168,9 +198,10 @@ fn uniform_open0<const FMA: bool>(x: u32) -> f32 {
 #[inline(always)]
 pub fn box_muller<const FMA: bool>(x1: u32, x2: u32) -> (f32, f32) {
     let u1 = uniform_open0::<FMA>(x1);
-    let r = neg2_ln::<FMA>(u1).max(0.0).sqrt();
-    let (s, c) = sincos_turns::<FMA>(x2);
-    (r * c, r * s)
+    // Radius sqrt(-2 ln u1) = sqrt(2) sqrt(-ln u1); circle_point carries the sqrt(2).
+    let r = neg_ln::<FMA>(u1).max(0.0).sqrt();
+    let (a, b) = circle_point::<FMA>(x2);
+    (r * a, r * b)
 }
 
 /// Uniform in [0, 1) on the grid `k 2^-24`, as `rand` makes an `f32` from 32 bits.
@@ -255,11 +286,14 @@ mod tests {
 
     /// Relative error in units of f32 epsilon.
     fn ulps(got: f32, want: f64) -> f64 {
-        ((f64::from(got) - want) / want.abs().max(f64::MIN_POSITIVE)).abs() / f64::from(f32::EPSILON)
+        ((f64::from(got) - want) / want.abs().max(f64::MIN_POSITIVE)).abs()
+            / f64::from(f32::EPSILON)
     }
 
     /// Deterministic spread of test points: every `step`-th bit pattern of an f32 range.
+    /// (`0 <= lo < hi`; negate the items for a negative range.)
     fn float_range(lo: f32, hi: f32, count: u32) -> impl Iterator<Item = f32> {
+        assert!(0.0 <= lo && lo < hi);
         let (a, b) = (lo.to_bits(), hi.to_bits());
         let step = ((b - a) / count).max(1);
         (a..=b).step_by(step as usize).map(f32::from_bits)
@@ -271,22 +305,32 @@ mod tests {
             let mut worst = 0.0f64;
             // [2^-32, 2^64]: Box–Muller's uniforms and the per-candidate Jacobian products.
             for x in float_range(2.0f32.powi(-32), 2.0f32.powi(64), 3_000_000) {
-                let got = if fma_on { ln_pos::<true>(x) } else { ln_pos::<false>(x) };
+                let got = if fma_on {
+                    ln_pos::<true>(x)
+                } else {
+                    ln_pos::<false>(x)
+                };
                 let want = f64::from(x).ln();
                 // Near x = 1 the result is near 0: measure the error against ulp(x - 1) there.
                 let err = if want.abs() < 0.5 {
-                    (f64::from(got) - want).abs() / (f64::from(f32::EPSILON) * want.abs().max(1e-30))
+                    (f64::from(got) - want).abs()
+                        / (f64::from(f32::EPSILON) * want.abs().max(1e-30))
                 } else {
                     ulps(got, want)
                 };
                 worst = worst.max(err);
             }
             assert!(worst < 2.0, "fma {fma_on}: ln worst {worst} ulp");
-            // -2 ln x on Box–Muller's (0, 1]: relative error, and 0 at 1.
+            // -ln x on Box–Muller's (0, 1]: relative error, and 0 at 1.
             let mut worst = 0.0f64;
             for x in float_range(2.0f32.powi(-32), 1.0, 3_000_000) {
-                let got = if fma_on { neg2_ln::<true>(x) } else { neg2_ln::<false>(x) };
-                let want = -2.0 * f64::from(x).ln();
+                let got = if fma_on {
+                    neg_ln::<true>(x)
+                } else {
+                    neg_ln::<false>(x)
+                };
+                assert!(got >= 0.0, "{x}");
+                let want = -f64::from(x).ln();
                 if want > 0.0 {
                     worst = worst.max(ulps(got, want));
                 }
@@ -294,18 +338,19 @@ mod tests {
             assert!(worst < 2.5, "fma {fma_on}: -2 ln worst {worst} ulp");
         }
         assert_eq!(ln_pos::<true>(1.0), 0.0);
-        assert_eq!(neg2_ln::<true>(1.0), 0.0);
+        assert_eq!(neg_ln::<true>(1.0), 0.0);
     }
 
     #[test]
     fn exp_le0_is_within_2_ulp_of_f64_exp_on_minus_87_to_0() {
         for fma_on in [false, true] {
             let mut worst = 0.0f64;
-            for x in float_range(-87.0, -1e-30, 2_000_000)
-                .map(|x| x)
-                .chain(float_range(-1e-30, -1e-45, 1000))
-            {
-                let got = if fma_on { exp_le0::<true>(x) } else { exp_le0::<false>(x) };
+            for x in float_range(1e-45, 87.0, 2_000_000).map(|x| -x) {
+                let got = if fma_on {
+                    exp_le0::<true>(x)
+                } else {
+                    exp_le0::<false>(x)
+                };
                 worst = worst.max(ulps(got, f64::from(x).exp()));
             }
             assert!(worst < 2.0, "fma {fma_on}: exp worst {worst} ulp");
@@ -323,13 +368,26 @@ mod tests {
     fn exp2_le0_is_within_3_ulp_of_f64_on_minus_126_to_0() {
         for fma_on in [false, true] {
             let mut worst = 0.0f64;
-            for y in float_range(-126.0, -1e-30, 2_000_000).chain([0.0, -0.5, -1.0, -125.5]) {
-                let got = if fma_on { exp2_le0::<true>(y) } else { exp2_le0::<false>(y) };
+            let ys = float_range(1e-45, 126.0, 2_000_000).map(|y| -y);
+            for y in ys.chain([0.0, -0.5, -1.0, -125.5]) {
+                let got = if fma_on {
+                    exp2_le0::<true>(y)
+                } else {
+                    exp2_le0::<false>(y)
+                };
                 worst = worst.max(ulps(got, 2f64.powf(f64::from(y))));
             }
             assert!(worst < 3.0, "fma {fma_on}: exp2 worst {worst} ulp");
         }
         assert_eq!(exp2_le0::<true>(0.0), 1.0);
+        for y in [
+            0.0f32, -1e-9, -0.3, -1.0, -7.5, -24.0, -60.0, -126.0, -200.0,
+        ] {
+            let want = 1.0 + 2f64.powf(f64::from(y.max(-126.0)));
+            for got in [one_plus_exp2_le0::<true>(y), one_plus_exp2_le0::<false>(y)] {
+                assert!(ulps(got, want) <= 1.0, "{y}: {got} vs {want}");
+            }
+        }
         for y in [-127.0f32, -1e30, f32::NEG_INFINITY] {
             let v = exp2_le0::<true>(y);
             assert!(v > 0.0 && v.is_normal() && v < 1.2e-38, "{y} -> {v}");
@@ -337,30 +395,44 @@ mod tests {
     }
 
     #[test]
-    fn sincos_of_the_box_muller_angle_matches_f64() {
+    fn circle_point_matches_f64_cos_and_sin_of_its_angle() {
         let mut worst = 0.0f64;
-        let mut x = 0u32;
-        // Every 4093rd angle plus the quadrant edges.
-        let edges = [0u32, 1 << 29, (1 << 29) - 1, 1 << 30, 3 << 30, u32::MAX, 1 << 31];
         let mut check = |x: u32| {
-            let (s, c) = sincos_turns::<true>(x);
-            let a = turns_angle(x);
-            worst = worst
-                .max((f64::from(s) - a.sin()).abs())
-                .max((f64::from(c) - a.cos()).abs());
-            let (s2, c2) = sincos_turns::<false>(x);
-            worst = worst
-                .max((f64::from(s2) - a.sin()).abs())
-                .max((f64::from(c2) - a.cos()).abs());
+            let a = circle_angle(x);
+            let (want_c, want_s) = (2f64.sqrt() * a.cos(), 2f64.sqrt() * a.sin());
+            for (c, s) in [circle_point::<true>(x), circle_point::<false>(x)] {
+                worst = worst
+                    .max((f64::from(c) - want_c).abs())
+                    .max((f64::from(s) - want_s).abs());
+            }
         };
-        for e in edges {
+        // Every 4093rd input plus the edges of the quarters and of delta's range.
+        for e in [
+            0u32,
+            1,
+            1 << 29,
+            (1 << 29) - 1,
+            1 << 30,
+            3 << 30,
+            u32::MAX,
+            1 << 31,
+        ] {
             check(e);
         }
+        let mut x = 0u32;
         while let Some(next) = x.checked_add(4093) {
             check(next);
             x = next;
         }
-        assert!(worst < 1.2e-7, "sincos worst abs error {worst}");
+        assert!(worst < 2.5e-7, "worst abs error {worst}");
+        // The angles of 2^16 evenly spread inputs cover the circle uniformly: each of 64 arcs
+        // gets exactly 1024.
+        let mut arcs = [0u32; 64];
+        for i in 0..(1u32 << 16) {
+            let a = circle_angle(i << 16).rem_euclid(std::f64::consts::TAU);
+            arcs[((a / std::f64::consts::TAU * 64.0) as usize).min(63)] += 1;
+        }
+        assert!(arcs.iter().all(|&c| c == 1024), "{arcs:?}");
     }
 
     #[test]
@@ -373,7 +445,8 @@ mod tests {
                 assert!(a.hypot(b) <= 6.67, "{x1} {x2}: {a} {b}");
             }
         }
-        let (a, _) = box_muller::<true>(0, 0);
+        // x2 = 2^29 is the angle next to 0: the whole radius on the first coordinate.
+        let (a, _) = box_muller::<true>(0, 1 << 29);
         assert!((a - 6.660_3).abs() < 1e-3, "{a}");
     }
 
@@ -454,7 +527,11 @@ mod tests {
             assert!(m.abs() < 3.5e-3, "mean {m}");
             assert!((v - 1.0).abs() < 5e-3, "var {v}");
             assert!((s3 / v.powf(1.5)).abs() < 8.5e-3, "skew");
-            assert!((k4 / (v * v) - 3.0).abs() < 1.7e-2, "kurtosis {}", k4 / (v * v));
+            assert!(
+                (k4 / (v * v) - 3.0).abs() < 1.7e-2,
+                "kurtosis {}",
+                k4 / (v * v)
+            );
             // Odd and even lanes and halves (cos and sin outputs) must be uncorrelated.
             let mut cs = 0.0;
             for pair in xs.chunks_exact(2 * W) {
@@ -471,14 +548,19 @@ mod tests {
                 .enumerate()
                 .map(|(i, &x)| {
                     let f = phi(x);
-                    (f - i as f64 / nf).abs().max(((i + 1) as f64 / nf - f).abs())
+                    (f - i as f64 / nf)
+                        .abs()
+                        .max(((i + 1) as f64 / nf - f).abs())
                 })
                 .fold(0.0, f64::max);
             assert!(d < 1.95 / nf.sqrt(), "KS {d}");
             // Tails: P(|Z| > 4) = 6.33e-5, so about 133 of 2^21; Poisson sd 11.5.
             let tail = xs.iter().filter(|x| x.abs() > 4.0).count() as f64;
             let want = 2.0 * phi(-4.0) * nf;
-            assert!((tail - want).abs() < 5.0 * want.sqrt(), "tail {tail} vs {want}");
+            assert!(
+                (tail - want).abs() < 5.0 * want.sqrt(),
+                "tail {tail} vs {want}"
+            );
         }
     }
 

@@ -163,7 +163,14 @@ impl Scratch {
             learner_inv_std: &self.inv_std_l,
         };
         let score_a = with_advisor_score.then_some(&mut self.score_a[..]);
-        kernel::draw_and_score(level, lanes, &q, &mut self.candidates, &mut self.score, score_a);
+        kernel::draw_and_score(
+            level,
+            lanes,
+            &q,
+            &mut self.candidates,
+            &mut self.score,
+            score_a,
+        );
         self.score[n..].fill(f32::NEG_INFINITY);
         if with_advisor_score {
             self.score_a[n..].fill(f32::NEG_INFINITY);
@@ -678,7 +685,14 @@ mod tests {
             let mean = moment(&|u| u);
             let var = moment(&|u| (u - mean).powi(2));
             let m4 = moment(&|u| (u - mean).powi(4));
-            Self { lo, h, cdf, mean, var, m4 }
+            Self {
+                lo,
+                h,
+                cdf,
+                mean,
+                var,
+                m4,
+            }
         }
         fn cdf(&self, u: f64) -> f64 {
             let x = ((u - self.lo) / self.h).clamp(0.0, (self.cdf.len() - 1) as f64);
@@ -716,6 +730,9 @@ mod tests {
         counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum()
     }
 
+    /// Per-dimension pre-tanh values of executed actions, and the outcomes.
+    type Draws = (Vec<Vec<f64>>, Vec<Outcome>);
+
     /// Pre-tanh values (`atanh` of the action, clamped off +-1) of `draws` executed actions.
     fn draws_at(
         level: Level,
@@ -725,7 +742,7 @@ mod tests {
         n: usize,
         draws: usize,
         seed: u64,
-    ) -> (Vec<Vec<f64>>, Vec<Outcome>) {
+    ) -> Draws {
         let d = l.mean.len();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut scratch = Scratch::default();
@@ -927,11 +944,25 @@ mod tests {
         }
         // An advisor pinned at u = 20: the executed action is exactly the box's corner.
         let (lm, ls, am, als) = ([0.0f32], [0.0f32], [20.0f32], [-10.0f32]);
-        let o = sampled(g(&lm, &ls), g(&am, &als), 64, &mut rng, &mut scratch, &mut out[..1]);
+        let o = sampled(
+            g(&lm, &ls),
+            g(&am, &als),
+            64,
+            &mut rng,
+            &mut scratch,
+            &mut out[..1],
+        );
         assert_eq!((o.source, out[0]), (Source::Advisor, 1.0));
         // Learner z-scores of 1e30 / 2e-9: overflow to inf for every candidate.
         let (lm, ls, am, als) = ([0.0f32], [-20.0f32], [1e30f32], [0.0f32]);
-        let o = sampled(g(&lm, &ls), g(&am, &als), 64, &mut rng, &mut scratch, &mut out[..1]);
+        let o = sampled(
+            g(&lm, &ls),
+            g(&am, &als),
+            64,
+            &mut rng,
+            &mut scratch,
+            &mut out[..1],
+        );
         assert_eq!((o.source, o.examined), (Source::Learner, 64));
         assert!(out[0].abs() < 1e-6);
     }
@@ -953,7 +984,14 @@ mod tests {
                         candidates: n,
                         psi: 0.1,
                     };
-                    let o = intersect(&params, g(&lm, &ls), g(&lm, &ls), &mut rng, &mut scratch, &mut out);
+                    let o = intersect(
+                        &params,
+                        g(&lm, &ls),
+                        g(&lm, &ls),
+                        &mut rng,
+                        &mut scratch,
+                        &mut out,
+                    );
                     assert_eq!(o.source, Source::Advisor);
                     assert!(o.accepted_index.unwrap() < n as u32);
                 }
@@ -963,7 +1001,17 @@ mod tests {
         let caps = (scratch.candidates.capacity(), scratch.score.capacity());
         let (lm, ls) = ([0.0f32; 9], [-0.5f32; 9]);
         let mut out = [0.0; 9];
-        sampled(g(&lm, &ls), g(&lm, &ls), 1000, &mut rng, &mut scratch, &mut out);
-        assert_eq!(caps, (scratch.candidates.capacity(), scratch.score.capacity()));
+        sampled(
+            g(&lm, &ls),
+            g(&lm, &ls),
+            1000,
+            &mut rng,
+            &mut scratch,
+            &mut out,
+        );
+        assert_eq!(
+            caps,
+            (scratch.candidates.capacity(), scratch.score.capacity())
+        );
     }
 }

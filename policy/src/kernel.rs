@@ -10,7 +10,10 @@
 //! bit-identical results (same operations in the same order, no reassociation); the portable
 //! one differs from them in the last bits where it has no FMA.
 
-use crate::fastmath::{Lanes, W, exp_le0, exp2_le0, fma, ln_pos, uniform01};
+// Lane loops index several arrays by the lane number: the idiom LLVM vectorises best.
+#![allow(clippy::needless_range_loop)]
+
+use crate::fastmath::{Lanes, W, exp_le0, fma, ln_pos, one_plus_exp2_le0, uniform01};
 
 /// Candidates per chunk: with `d = 8` the chunk's columns are 8 KiB.
 const CHUNK: usize = 256;
@@ -107,11 +110,7 @@ pub(crate) fn draw_and_score(
     assert_eq!(n_pad % (2 * W), 0);
     assert_eq!(cand.len(), q.adv_mean.len() * n_pad);
     let d = q.adv_mean.len();
-    assert!(
-        q.adv_std.len() == d
-            && q.learner_mean.len() == d
-            && q.learner_inv_std.len() == d
-    );
+    assert!(q.adv_std.len() == d && q.learner_mean.len() == d && q.learner_inv_std.len() == d);
     let mut empty: [f32; 0] = [];
     let (min, score_a) = match score_a {
         Some(a) => {
@@ -255,7 +254,7 @@ fn score_column<const FMA: bool, const MIN: bool>(dim: Dim, col: &mut [f32], acc
             let a = cu[j].abs();
             au[j] += a;
             // 1 + e^{-2a} = 1 + 2^{-2 a log2(e)}
-            jc[j] *= 1.0 + exp2_le0::<FMA>(a * (-2.0 * std::f32::consts::LOG2_E));
+            jc[j] *= one_plus_exp2_le0::<FMA>(a * (-2.0 * std::f32::consts::LOG2_E));
         }
         if MIN {
             // The advisor's z-score of its own sample is eps.
@@ -334,7 +333,11 @@ pub(crate) fn max(xs: &[f32]) -> f32 {
             acc[j] = acc[j].max(c[j]);
         }
     }
-    let mut m = xs.chunks_exact(W).remainder().iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    let mut m = xs
+        .chunks_exact(W)
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |a, &b| a.max(b));
     for a in acc {
         m = m.max(a);
     }
@@ -467,8 +470,16 @@ mod tests {
                 want_a += -0.5 * za * za + jac;
             }
             let tol = |w: f64| 2e-6 * (1.0 + w.abs()) * d as f64;
-            assert!((f64::from(sl[i]) - want_l).abs() < tol(want_l), "{i}: {} vs {want_l}", sl[i]);
-            assert!((f64::from(sa[i]) - want_a).abs() < tol(want_a), "{i}: {} vs {want_a}", sa[i]);
+            assert!(
+                (f64::from(sl[i]) - want_l).abs() < tol(want_l),
+                "{i}: {} vs {want_l}",
+                sl[i]
+            );
+            assert!(
+                (f64::from(sa[i]) - want_a).abs() < tol(want_a),
+                "{i}: {} vs {want_a}",
+                sa[i]
+            );
         }
         (cand, sl, sa)
     }
@@ -520,7 +531,11 @@ mod tests {
             assert_eq!(none, 0, "0.8^200 is 4e-20");
             let mut chi2 = 0.0;
             for (i, &c) in counts.iter().enumerate() {
-                let p = if i < 15 { 0.2 * 0.8f64.powi(i as i32) } else { 0.8f64.powi(15) };
+                let p = if i < 15 {
+                    0.2 * 0.8f64.powi(i as i32)
+                } else {
+                    0.8f64.powi(15)
+                };
                 let e = p * draws as f64;
                 chi2 += (c as f64 - e).powi(2) / e;
             }

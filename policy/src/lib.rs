@@ -11,8 +11,8 @@ pub mod distribution;
 mod fastmath;
 mod flat;
 pub mod intersection;
-mod kernel;
 pub mod io;
+mod kernel;
 mod scale;
 mod snapshot;
 

@@ -63,6 +63,14 @@ pub fn write_bundle(
     meta: serde_json::Value,
     payload: &[u8],
 ) -> Result<(), SnapshotError> {
+    io::write_atomic(path, &bundle_bytes(kind, meta, payload)).map_err(|source| SnapshotError::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// A bundle in memory: magic, header length, JSON header (with the payload's SHA-256), payload.
+pub fn bundle_bytes(kind: &str, meta: serde_json::Value, payload: &[u8]) -> Vec<u8> {
     let header = Header {
         format: FORMAT_VERSION,
         kind: kind.to_owned(),
@@ -76,10 +84,7 @@ pub fn write_bundle(
     bytes.extend_from_slice(&(header.len() as u32).to_le_bytes());
     bytes.extend_from_slice(&header);
     bytes.extend_from_slice(payload);
-    io::write_atomic(path, &bytes).map_err(|source| SnapshotError::Io {
-        path: path.to_owned(),
-        source,
-    })
+    bytes
 }
 
 /// Reads and verifies a bundle of the expected kind: returns its metadata and payload.
@@ -164,24 +169,36 @@ impl GaussianActor {
         policy_version: u64,
         note: &str,
     ) -> Result<(), SnapshotError> {
-        let mut weights = Vec::new();
-        self.vs
-            .save_to_stream(&mut weights)
+        let bytes = self
+            .snapshot_bytes(policy_version, note)
             .map_err(|source| SnapshotError::Torch {
                 path: path.to_owned(),
                 source,
             })?;
+        io::write_atomic(path, &bytes).map_err(|source| SnapshotError::Io {
+            path: path.to_owned(),
+            source,
+        })
+    }
+
+    /// The snapshot file's bytes, in memory (e.g. to send over gRPC).
+    pub fn snapshot_bytes(
+        &self,
+        policy_version: u64,
+        note: &str,
+    ) -> Result<Vec<u8>, tch::TchError> {
+        let mut weights = Vec::new();
+        self.vs.save_to_stream(&mut weights)?;
         let meta = SnapshotMeta {
             actor: self.config.clone(),
             policy_version,
             note: note.to_owned(),
         };
-        write_bundle(
-            path,
+        Ok(bundle_bytes(
             ACTOR_KIND,
-            serde_json::to_value(meta).unwrap(),
+            serde_json::to_value(meta).expect("metadata serialises"),
             &weights,
-        )
+        ))
     }
 
     /// Loads an actor snapshot written by [`GaussianActor::save_snapshot`].

@@ -61,6 +61,11 @@ fn intersection_queries_do_not_allocate_after_warm_up() {
             intersect(&params, learner, advisor, &mut rng, &mut scratch, &mut out);
         }
         let after = ALLOCS.load(Ordering::Relaxed);
-        assert_eq!(after - before, 0, "{method:?} allocated {} times", after - before);
+        assert_eq!(
+            after - before,
+            0,
+            "{method:?} allocated {} times",
+            after - before
+        );
     }
 }

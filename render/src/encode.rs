@@ -96,8 +96,9 @@ impl Palette {
 }
 
 /// Writes frames of one size as a looping GIF in real time: frame n is shown from
-/// `n * frame_seconds` (rounded to the GIF's centiseconds, so rounding never accumulates),
-/// and the last one `hold_seconds` longer. Each frame is held back until the next arrives (to
+/// `n * frame_seconds` plus the holds before it (rounded to the GIF's centiseconds, so
+/// rounding never accumulates), and the last one `hold_seconds` longer ([`GifWriter::hold`]
+/// lengthens any frame). Each frame is held back until the next arrives (to
 /// know which is last); frames after the first store only the rectangle that changed.
 pub struct GifWriter<W: Write> {
     encoder: gif::Encoder<W>,
@@ -106,6 +107,10 @@ pub struct GifWriter<W: Write> {
     palette: Palette,
     frame_seconds: f64,
     hold_seconds: f64,
+    /// Extra time for the pending frame.
+    pending_hold: f64,
+    /// Where the next written frame starts, seconds.
+    clock: f64,
     /// Frames pushed, and frames written to the encoder.
     pushed: u64,
     written: u64,
@@ -142,6 +147,8 @@ impl<W: Write> GifWriter<W> {
             palette,
             frame_seconds,
             hold_seconds: hold_seconds.max(0.0),
+            pending_hold: 0.0,
+            clock: 0.0,
             pushed: 0,
             written: 0,
             shown: vec![0; n],
@@ -163,7 +170,7 @@ impl<W: Write> GifWriter<W> {
             "a frame of the GIF's size"
         );
         if self.pushed > self.written {
-            self.write_pending(0.0)?;
+            self.write_pending()?;
         }
         for (dst, px) in self.pending.iter_mut().zip(rgba.chunks_exact(4)) {
             *dst = self.palette.index([px[0], px[1], px[2]]);
@@ -175,16 +182,24 @@ impl<W: Write> GifWriter<W> {
     /// Writes the last frame and the trailer, and returns the output.
     pub fn finish(mut self) -> Result<W, EncodingError> {
         if self.pushed > self.written {
-            self.write_pending(self.hold_seconds)?;
+            self.pending_hold += self.hold_seconds;
+            self.write_pending()?;
         }
         self.encoder.into_inner().map_err(EncodingError::from)
     }
 
-    fn write_pending(&mut self, hold_seconds: f64) -> Result<(), EncodingError> {
+    /// Shows the latest frame `seconds` longer (e.g. a pause at the end of an episode).
+    pub fn hold(&mut self, seconds: f64) {
+        if self.pushed > self.written {
+            self.pending_hold += seconds.max(0.0);
+        }
+    }
+
+    fn write_pending(&mut self) -> Result<(), EncodingError> {
         let cs = |t: f64| (t * 100.0).round() as i64;
-        let n = self.written as f64;
-        let start = cs(n * self.frame_seconds);
-        let end = cs((n + 1.0) * self.frame_seconds + hold_seconds);
+        let start = cs(self.clock);
+        self.clock += self.frame_seconds + std::mem::take(&mut self.pending_hold);
+        let end = cs(self.clock);
         // Viewers show delays under 2 cs as 10 cs; never ask for them.
         let delay = (end - start).clamp(2, i64::from(u16::MAX)) as u16;
 
@@ -390,6 +405,31 @@ mod tests {
         );
         assert!(delays[2] >= 106, "{delays:?}");
         assert!(frames.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    #[test]
+    fn episodes_chain_with_a_pause_between_them() {
+        let opts = RecordOptions {
+            frame_every: 2,
+            hold_seconds: 1.0,
+            ..RecordOptions::default()
+        };
+        let mut rec = EpisodeRecorder::new(&opts, Vec::new()).unwrap();
+        // Episode 1: states 0..=3 (frames 0, 2, 3); episode 2: states 0..=2 (frames 0, 2).
+        for t in 0..=3 {
+            rec.capture(&Walker { x: 0.1 * t as f32 }, t == 3).unwrap();
+        }
+        rec.end_episode(0.5);
+        for t in 0..=2 {
+            rec.capture(&Walker { x: -0.1 * t as f32 }, t == 2).unwrap();
+        }
+        let (bytes, n) = rec.finish().unwrap();
+        assert_eq!(n, 5);
+        let (_, _, delays, frames) = decode(&bytes);
+        assert_eq!(frames.len(), 5);
+        assert!(delays[2] >= 50 && delays[4] >= 100, "{delays:?}");
+        // 5 frames of 3.3 cs, 0.5 s and 1 s of holds.
+        assert_eq!(delays.iter().sum::<u16>(), 17 + 50 + 100, "{delays:?}");
     }
 
     #[test]

@@ -86,6 +86,13 @@ impl<W: std::io::Write> EpisodeRecorder<W> {
         self.writer.frames()
     }
 
+    /// Ends an episode: its last frame stays `seconds` longer, and the next capture (the next
+    /// episode's first state) is always drawn.
+    pub fn end_episode(&mut self, seconds: f64) {
+        self.writer.hold(seconds);
+        self.state = 0;
+    }
+
     /// Writes the pending frame and the GIF trailer; returns the output and the frame count.
     pub fn finish(self) -> Result<(W, u64), gif::EncodingError> {
         let n = self.writer.frames();

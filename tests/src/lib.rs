@@ -75,10 +75,17 @@ impl Service {
             .spawn()
             .expect("starting selftransfer");
         let stdout = child.stdout.take().expect("piped stdout");
+        let mut reader = BufReader::new(stdout);
         let mut line = String::new();
-        BufReader::new(stdout)
+        reader
             .read_line(&mut line)
             .expect("reading the service's first line");
+        // Keep reading, so that the service never writes into a closed pipe.
+        std::thread::spawn(move || {
+            for line in reader.lines().map_while(Result::ok) {
+                println!("[service] {line}");
+            }
+        });
         let event: serde_json::Value = serde_json::from_str(&line)
             .unwrap_or_else(|e| panic!("selftransfer {args:?} did not start ({e}): {line:?}"));
         assert_eq!(event["event"], "listening", "{event}");
@@ -98,6 +105,22 @@ impl Service {
 }
 
 impl Drop for Service {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing running.
+pub struct KillOnDrop(pub Child);
+
+impl KillOnDrop {
+    pub fn kill(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Drop for KillOnDrop {
     fn drop(&mut self) {
         self.kill();
     }

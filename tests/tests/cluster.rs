@@ -1,0 +1,325 @@
+//! The distributed system end to end: real `selftransfer advisor`, `learner` and `actor`
+//! processes on loopback ports. Actors are killed with SIGKILL, the advisor is stopped and
+//! restarted, the learner is killed and resumed from its checkpoint.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use selftransfer_e2e::{KillOnDrop, Service};
+use selftransfer_proto::v1 as pb;
+use selftransfer_proto::v1::advisor_service_client::AdvisorServiceClient;
+use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
+use tonic::Code;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn advisor(port: u16, token: &Path) -> Service {
+    Service::start(&[
+        "advisor",
+        "--listen",
+        &format!("127.0.0.1:{port}"),
+        "--env",
+        "pendulum",
+        "--admin-token-file",
+        token.to_str().unwrap(),
+    ])
+}
+
+fn learner(port: u16, advisor_port: u16, token: &Path, out: &Path, extra: &[&str]) -> Service {
+    let listen = format!("127.0.0.1:{port}");
+    let advisor_addr = format!("127.0.0.1:{advisor_port}");
+    let mut args = vec![
+        "learner",
+        "--listen",
+        &listen,
+        "--advisor-addr",
+        &advisor_addr,
+        "--admin-token-file",
+        token.to_str().unwrap(),
+        "--env",
+        "pendulum",
+        "--method",
+        "st-pi",
+        "--preset",
+        "sb3",
+        "--seed",
+        "5",
+        "--steps",
+        "3600",
+        "--advisor-episodes",
+        "4",
+        "--candidates",
+        "512",
+        "--hidden",
+        "64,64",
+        "--threads",
+        "1",
+        "--batch-transitions",
+        "16",
+        "--actor-timeout-s",
+        "2",
+        "--checkpoint-every-steps",
+        "400",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    Service::start(&args)
+}
+
+fn actor(learner_port: u16, advisor_port: u16, envs: &str, name: &str) -> KillOnDrop {
+    let child = std::process::Command::new(selftransfer_e2e::binary())
+        .args([
+            "actor",
+            "--learner",
+            &format!("127.0.0.1:{learner_port}"),
+            "--advisor",
+            &format!("127.0.0.1:{advisor_port}"),
+            "--envs",
+            envs,
+            "--name",
+            name,
+        ])
+        .env("RUST_LOG", "error")
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("starting an actor");
+    KillOnDrop(child)
+}
+
+async fn status(port: u16) -> Option<pb::StatusResponse> {
+    let mut c = LearnerServiceClient::connect(format!("http://127.0.0.1:{port}"))
+        .await
+        .ok()?;
+    c.status(pb::StatusRequest {})
+        .await
+        .ok()
+        .map(|r| r.into_inner())
+}
+
+/// Polls the learner's status until `done` holds (panics with the last status after 120 s).
+async fn wait_for(
+    port: u16,
+    what: &str,
+    done: impl Fn(&pb::StatusResponse) -> bool,
+) -> pb::StatusResponse {
+    let start = Instant::now();
+    let mut last = None;
+    while start.elapsed() < Duration::from_secs(120) {
+        if let Some(s) = status(port).await {
+            if done(&s) {
+                return s;
+            }
+            last = Some(s);
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    panic!("timed out waiting for {what}; last status {last:?}");
+}
+
+async fn advisor_version(port: u16) -> Option<u64> {
+    let mut c = AdvisorServiceClient::connect(format!("http://127.0.0.1:{port}"))
+        .await
+        .ok()?;
+    Some(
+        c.info(pb::InfoRequest {})
+            .await
+            .ok()?
+            .into_inner()
+            .advisor_version,
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let token = dir.path().join("token");
+    std::fs::write(&token, "cluster-token").unwrap();
+    let out = dir.path().join("run");
+    let (advisor_port, learner_port) = (free_port(), free_port());
+    let mut advisor_service = advisor(advisor_port, &token);
+    let mut learner_service = learner(learner_port, advisor_port, &token, &out, &[]);
+    let mut a1 = actor(learner_port, advisor_port, "2", "a1");
+    let mut a2 = actor(learner_port, advisor_port, "1", "a2");
+
+    // Self-Transfer: after 4 episodes the advisor service serves the frozen actor.
+    let s = wait_for(learner_port, "the switch", |s| s.advisor_version == 1).await;
+    assert_eq!(s.live_actors, 2);
+    let start = Instant::now();
+    while advisor_version(advisor_port).await != Some(1) {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the advisor never got version 1"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // An actor dies mid-episode: its unfinished episode is dropped, training goes on, and a
+    // new actor joins.
+    a2.kill();
+    let s = wait_for(learner_port, "the dead actor's drop", |s| {
+        s.live_actors == 1
+    })
+    .await;
+    assert!(s.dropped_transitions > 0, "{s:?}");
+    let steps = s.env_steps;
+    let mut a3 = actor(learner_port, advisor_port, "1", "a3");
+    wait_for(learner_port, "the new actor", |s| {
+        s.live_actors == 2 && s.env_steps > steps
+    })
+    .await;
+
+    // The advisor goes away: actors act alone and count it; it comes back (empty, version 0)
+    // and the learner loads the current advisor into it again.
+    advisor_service.kill();
+    let before = status(learner_port).await.unwrap().fallback_steps;
+    wait_for(learner_port, "fallback steps", |s| {
+        s.fallback_steps > before
+    })
+    .await;
+    let _advisor_again = advisor(advisor_port, &token);
+    let start = Instant::now();
+    while advisor_version(advisor_port).await != Some(1) {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the advisor was not re-pushed"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // The learner dies and resumes from its latest checkpoint: counters and the advisor
+    // version continue; the actors register again by themselves.
+    let s = wait_for(learner_port, "a checkpoint", |s| s.env_steps >= 1600).await;
+    learner_service.kill();
+    let checkpoints: Vec<u64> = std::fs::read_dir(out.join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| {
+            let name = e.unwrap().file_name().into_string().unwrap();
+            name.strip_prefix("step-").and_then(|n| n.parse().ok())
+        })
+        .collect();
+    let latest = *checkpoints.iter().max().expect("a checkpoint");
+    assert!(
+        latest >= 400 && latest <= s.env_steps + 400,
+        "{checkpoints:?} vs {s:?}"
+    );
+    let _learner_again = learner(learner_port, advisor_port, &token, &out, &["--resume"]);
+    let resumed = status(learner_port)
+        .await
+        .expect("the resumed learner answers");
+    // Counters come back from the checkpoint (actors may have finished an episode since).
+    assert!(
+        resumed.env_steps >= latest && resumed.env_steps <= latest + 400,
+        "{resumed:?} vs checkpoint {latest}"
+    );
+    assert_eq!(resumed.advisor_version, 1);
+    assert!(resumed.updates > 0 && resumed.replay_size as u64 >= latest.min(1000));
+    let done = wait_for(learner_port, "the end of the run", |s| {
+        s.phase == pb::ActPhase::Done as i32
+    })
+    .await;
+    assert!(done.env_steps >= 3600);
+    assert!((done.updates_per_insert - 1.0).abs() < 0.05, "{done:?}");
+
+    // The run folder is the embedded run's: one row per episode, the switch after episode 4,
+    // and advised actions after it.
+    let mut rows = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
+    let rows: Vec<csv::StringRecord> = rows.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len() as u64, done.episodes);
+    let version = |r: &csv::StringRecord| r[7].parse::<u32>().unwrap();
+    // The 4th episode still ran without the advisor; the switch follows it.
+    assert_eq!(version(&rows[3]), 0);
+    assert_eq!(
+        version(&rows[4]),
+        1,
+        "the switch comes at the end of episode 4"
+    );
+    let advised: f64 = rows[4..].iter().map(|r| r[5].parse::<f64>().unwrap()).sum();
+    assert!(advised > 0.0, "no advised actions after the switch");
+    assert!(out.join("learning_curve.png").is_file());
+    a1.kill();
+    a3.kill();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn learner_deduplicates_batches_and_rejects_bad_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let port = free_port();
+    let _learner = Service::start(&[
+        "learner",
+        "--listen",
+        &format!("127.0.0.1:{port}"),
+        "--env",
+        "pendulum",
+        "--method",
+        "sac",
+        "--steps",
+        "1000",
+        "--hidden",
+        "32,32",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let mut c = LearnerServiceClient::connect(format!("http://127.0.0.1:{port}"))
+        .await
+        .unwrap();
+    let reg = c
+        .register(pb::RegisterRequest {
+            actor_name: "probe".into(),
+            envs: 1,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(reg.env.unwrap().name, "pendulum");
+    assert_eq!(reg.phase, pb::ActPhase::Random as i32);
+    // A whole 3-step episode (Pendulum: obs 3, action 1).
+    let batch = |sequence: u64| pb::TransitionBatch {
+        run_id: reg.run_id.clone(),
+        sequence,
+        policy_version: 1,
+        obs: vec![0.1; 9],
+        actions: vec![0.5; 3],
+        rewards: vec![-1.0; 3],
+        next_obs: vec![0.2; 9],
+        terminated: vec![false; 3],
+        env_index: vec![0; 3],
+        episode_end: vec![false, false, true],
+        advised: vec![false; 3],
+        fallback_steps: 0,
+    };
+    let ack = c.send_transitions(batch(0)).await.unwrap().into_inner();
+    assert!(!ack.duplicate);
+    let again = c.send_transitions(batch(0)).await.unwrap().into_inner();
+    assert!(again.duplicate, "a retried batch is recognised");
+    let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
+    assert_eq!((s.env_steps, s.episodes, s.duplicate_batches), (3, 1, 1));
+
+    let mut ragged = batch(1);
+    ragged.obs.pop();
+    let status = c.send_transitions(ragged).await.unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument, "{}", status.message());
+    let mut nan = batch(1);
+    nan.rewards[1] = f32::NAN;
+    assert_eq!(
+        c.send_transitions(nan).await.unwrap_err().code(),
+        Code::InvalidArgument
+    );
+    let mut stranger = batch(1);
+    stranger.run_id = "nobody".into();
+    assert_eq!(
+        c.send_transitions(stranger).await.unwrap_err().code(),
+        Code::NotFound
+    );
+    // Still serving, and the bad batches inserted nothing.
+    c.send_transitions(batch(1)).await.unwrap();
+    let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
+    assert_eq!((s.env_steps, s.episodes), (6, 2));
+}
