@@ -40,7 +40,7 @@ pub fn batch(name: &str, values: &[f32], width: usize, max_rows: u32) -> Result<
             "{name} is empty: send at least one state"
         )));
     }
-    if values.len() % width != 0 {
+    if !values.len().is_multiple_of(width) {
         return Err(Status::invalid_argument(format!(
             "{name} holds {} values, not a multiple of the dimension {width}",
             values.len()

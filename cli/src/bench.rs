@@ -155,9 +155,10 @@ pub fn envs(names: &[String], seconds: f64) -> Result<Vec<serde_json::Value>> {
         let mut obs = vec![0.0f32; spec.obs_dim()];
         let mut action = vec![0.0f32; spec.act_dim()];
         env.reset(Some(0), &mut obs);
-        // Chunks of steps between clock reads; returns (steps, episodes ended).
+        // Chunks of steps between clock reads; returns (steps, episodes ended, their steps).
+        let mut length = 0u64;
         let mut run = |until: Instant| {
-            let (mut steps, mut episodes) = (0u64, 0u64);
+            let (mut steps, mut episodes, mut ended) = (0u64, 0u64, 0u64);
             while Instant::now() < until {
                 for _ in 0..64 {
                     for (k, a) in action.iter_mut().enumerate() {
@@ -169,19 +170,22 @@ pub fn envs(names: &[String], seconds: f64) -> Result<Vec<serde_json::Value>> {
                             2.0 * u - 1.0
                         };
                     }
+                    steps += 1;
+                    length += 1;
                     if env.step(&action, &mut obs).done() {
                         env.reset(None, &mut obs);
                         episodes += 1;
+                        ended += length;
+                        length = 0;
                     }
-                    steps += 1;
                 }
             }
-            (steps, episodes)
+            (steps, episodes, ended)
         };
         let warmup = std::time::Duration::from_secs_f64((0.1 * seconds).min(0.5));
         run(Instant::now() + warmup);
         let t = Instant::now();
-        let (steps, episodes) = run(t + std::time::Duration::from_secs_f64(seconds));
+        let (steps, episodes, ended) = run(t + std::time::Duration::from_secs_f64(seconds));
         let secs = t.elapsed().as_secs_f64();
         out.push(serde_json::json!({
             "bench": "envs",
@@ -189,7 +193,7 @@ pub fn envs(names: &[String], seconds: f64) -> Result<Vec<serde_json::Value>> {
             "steps_per_sec": steps as f64 / secs,
             "steps": steps,
             "episodes": episodes,
-            "mean_episode_length": if episodes > 0 { Some(steps as f64 / episodes as f64) } else { None },
+            "mean_episode_length": (episodes > 0).then(|| ended as f64 / episodes as f64),
             "seconds": secs,
             "obs_dim": spec.obs_dim(),
             "act_dim": spec.act_dim(),
@@ -213,8 +217,8 @@ pub fn envs_table(rows: &[serde_json::Value]) -> String {
             "{:<14} {:>12.0} {:>10} {:>9} {:>8}\n",
             r["env"].as_str().unwrap_or("?"),
             r["steps_per_sec"].as_f64().unwrap_or(0.0),
-            r["steps"],
-            r["episodes"],
+            r["steps"].as_u64().unwrap_or(0),
+            r["episodes"].as_u64().unwrap_or(0),
             len
         );
     }

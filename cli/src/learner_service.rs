@@ -65,7 +65,7 @@ enum Command {
         reply: oneshot::Sender<pb::RegisterResponse>,
     },
     Batch {
-        batch: pb::TransitionBatch,
+        batch: Box<pb::TransitionBatch>,
         reply: oneshot::Sender<Result<pb::TransitionAck, Status>>,
     },
     Status {
@@ -369,7 +369,7 @@ impl Core {
                     let result = if self.trainer.done() {
                         Ok(self.ack(batch.sequence, false))
                     } else {
-                        self.batch(batch).map_err(|e| {
+                        self.batch(*batch).map_err(|e| {
                             if e.to_string().starts_with("unknown run id") {
                                 Status::not_found(e.to_string())
                             } else {
@@ -445,9 +445,12 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
         request: Request<pb::TransitionBatch>,
     ) -> Result<Response<pb::TransitionAck>, Status> {
         let batch = request.into_inner();
-        self.ask(|reply| Command::Batch { batch, reply })
-            .await?
-            .map(Response::new)
+        self.ask(|reply| Command::Batch {
+            batch: Box::new(batch),
+            reply,
+        })
+        .await?
+        .map(Response::new)
     }
 
     type StreamWeightsStream = WeightsStream;

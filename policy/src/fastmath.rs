@@ -118,7 +118,6 @@ pub fn one_plus_exp2_le0<const FMA: bool>(y: f32) -> f32 {
 /// `2^f` and `2^k` of `y = k + f` (`exp2_le0`).
 #[inline(always)]
 #[allow(clippy::approx_constant)] // the linear coefficient is a minimax fit, not ln 2
-
 fn exp2_parts<const FMA: bool>(y: f32) -> (f32, f32) {
     // 1.5 * 2^23 + 127: adding it rounds to an integer and leaves k + 127 in the low bits.
     const MAGIC: f32 = 12_583_039.0;

@@ -594,7 +594,9 @@ mod tests {
         // Wide, partly overlapping policies where tanh is far from linear (so the Jacobian
         // matters), N = 4096 as in the paper. KS critical value at alpha = 0.001 for n = 3000
         // samples is 1.95 / sqrt(3000) = 0.036.
-        let cases: [(&[f32], &[f32], &[f32], &[f32]); 2] = [
+        // (learner mean, learner log_std, advisor mean, advisor log_std)
+        type Case<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32]);
+        let cases: [Case; 2] = [
             (&[0.5], &[0.6], &[-0.2], &[0.8]),
             (
                 &[0.5, -1.0, 0.0],
