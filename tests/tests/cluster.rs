@@ -60,8 +60,10 @@ fn learner(port: u16, advisor_port: u16, token: &Path, out: &Path, extra: &[&str
         "64,64",
         "--threads",
         "1",
+        // 7 does not divide Pendulum's 200-step episodes, so a batch rarely ends exactly at an
+        // episode's end and a killed actor almost always leaves an unfinished episode behind.
         "--batch-transitions",
-        "16",
+        "7",
         "--actor-timeout-s",
         "2",
         "--checkpoint-every-steps",
