@@ -315,6 +315,20 @@ impl Engine {
             offset += n;
         }
         let (mean, log_std) = (&self.mean, &self.log_std);
+        let answer = |((job, seed), span): ((&Job, u64), std::ops::Range<usize>), parallel| {
+            let advisor = (&mean[span.clone()], &log_std[span]);
+            answer_job(job, advisor, d, seed, version, parallel)
+        };
+        if states <= INLINE_STATES {
+            // Handing one or two states to the pool costs two thread wake-ups, more than the
+            // work itself (tens of microseconds).
+            return batch
+                .iter()
+                .zip(seeds)
+                .zip(spans)
+                .map(|item| answer(item, false))
+                .collect();
+        }
         // Jobs and, within each, states run in parallel: a batch of 64 one-state requests
         // spreads over the workers as well as one 64-state request does.
         self.pool.install(|| {
@@ -322,10 +336,7 @@ impl Engine {
                 .par_iter()
                 .zip(seeds)
                 .zip(spans)
-                .map(|((job, seed), span)| {
-                    let advisor = (&mean[span.clone()], &log_std[span]);
-                    answer_job(job, advisor, d, seed, version)
-                })
+                .map(|item| answer(item, true))
                 .collect()
         })
     }
@@ -339,11 +350,21 @@ fn state_rng(seed: u64, state: usize) -> ChaCha8Rng {
     rng
 }
 
+/// Batches with at most this many states are answered on the engine thread itself.
+const INLINE_STATES: usize = 2;
+
 thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
-fn answer_job(job: &Job, advisor: (&[f32], &[f32]), d: usize, seed: u64, version: u64) -> Answer {
+fn answer_job(
+    job: &Job,
+    advisor: (&[f32], &[f32]),
+    d: usize,
+    seed: u64,
+    version: u64,
+    parallel: bool,
+) -> Answer {
     let (advisor_mean, advisor_log_std) = advisor;
     let states = advisor_mean.len() / d;
     match &job.query {
@@ -353,25 +374,26 @@ fn answer_job(job: &Job, advisor: (&[f32], &[f32]), d: usize, seed: u64, version
             params,
         } => {
             let mut actions = vec![0.0; states * d];
-            let outcomes: Vec<intersection::Outcome> = actions
-                .par_chunks_mut(d)
-                .enumerate()
-                .map(|(i, out)| {
-                    let s = i * d..(i + 1) * d;
-                    let learner = SquashedGaussian {
-                        mean: &learner_mean[s.clone()],
-                        log_std: &learner_log_std[s.clone()],
-                    };
-                    let advisor = SquashedGaussian {
-                        mean: &advisor_mean[s.clone()],
-                        log_std: &advisor_log_std[s],
-                    };
-                    let mut rng = state_rng(seed, i);
-                    SCRATCH.with_borrow_mut(|scratch| {
-                        intersection::intersect(params, learner, advisor, &mut rng, scratch, out)
-                    })
+            let one = |(i, out): (usize, &mut [f32])| {
+                let s = i * d..(i + 1) * d;
+                let learner = SquashedGaussian {
+                    mean: &learner_mean[s.clone()],
+                    log_std: &learner_log_std[s.clone()],
+                };
+                let advisor = SquashedGaussian {
+                    mean: &advisor_mean[s.clone()],
+                    log_std: &advisor_log_std[s],
+                };
+                let mut rng = state_rng(seed, i);
+                SCRATCH.with_borrow_mut(|scratch| {
+                    intersection::intersect(params, learner, advisor, &mut rng, scratch, out)
                 })
-                .collect();
+            };
+            let outcomes: Vec<intersection::Outcome> = if parallel {
+                actions.par_chunks_mut(d).enumerate().map(one).collect()
+            } else {
+                actions.chunks_mut(d).enumerate().map(one).collect()
+            };
             Answer::Intersect {
                 actions,
                 sources: outcomes.iter().map(|o| o.source).collect(),
