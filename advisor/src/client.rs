@@ -69,7 +69,9 @@ pub struct AdvisorClient {
     admin_token: Option<String>,
 }
 
-fn endpoint(addr: &str) -> Result<Endpoint, ClientError> {
+/// A gRPC endpoint for `host:port` (or a full URI) with the settings every client here uses:
+/// no Nagle delay, a 5 s connect timeout, HTTP/2 keep-alive.
+pub fn endpoint(addr: &str) -> Result<Endpoint, ClientError> {
     let uri = if addr.contains("://") {
         addr.to_owned()
     } else {

@@ -60,6 +60,20 @@ impl AdvisorServer {
     }
 }
 
+/// An env's spec as the protocol carries it (Info here, Register in the learner service).
+pub fn env_spec_to_proto(spec: &EnvSpec) -> pb::EnvSpec {
+    let space = |s: &selftransfer_envs::BoxSpace| pb::BoxSpace {
+        low: s.low.clone(),
+        high: s.high.clone(),
+    };
+    pb::EnvSpec {
+        name: spec.name.to_owned(),
+        observation_space: Some(space(&spec.observation_space)),
+        action_space: Some(space(&spec.action_space)),
+        max_episode_steps: spec.max_episode_steps,
+    }
+}
+
 fn source_to_proto(source: Source) -> pb::ActionSource {
     match source {
         Source::Advisor => pb::ActionSource::Advisor,
@@ -253,18 +267,8 @@ impl pb::advisor_service_server::AdvisorService for AdvisorServer {
         _: Request<pb::InfoRequest>,
     ) -> Result<Response<pb::InfoResponse>, Status> {
         let inner = &self.inner;
-        let env = &inner.env;
-        let space = |s: &selftransfer_envs::BoxSpace| pb::BoxSpace {
-            low: s.low.clone(),
-            high: s.high.clone(),
-        };
         Ok(Response::new(pb::InfoResponse {
-            env: Some(pb::EnvSpec {
-                name: env.name.to_owned(),
-                observation_space: Some(space(&env.observation_space)),
-                action_space: Some(space(&env.action_space)),
-                max_episode_steps: env.max_episode_steps,
-            }),
+            env: Some(env_spec_to_proto(&inner.env)),
             obs_dim: inner.engine.obs_dim as u32,
             act_dim: inner.engine.act_dim as u32,
             advisor_version: inner.engine.version(),

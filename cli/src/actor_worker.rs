@@ -19,7 +19,7 @@ use selftransfer_policy::distribution::sample_squashed;
 use selftransfer_proto::v1 as pb;
 use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 
 #[derive(Args)]
 pub struct ActorArgs {
@@ -35,14 +35,6 @@ pub struct ActorArgs {
     /// A name for the learner's logs.
     #[arg(long, default_value = "actor")]
     name: String,
-}
-
-fn uri(addr: &str) -> String {
-    if addr.contains("://") {
-        addr.to_owned()
-    } else {
-        format!("http://{addr}")
-    }
 }
 
 /// The newest weights received from the learner.
@@ -77,12 +69,8 @@ pub fn actor(args: ActorArgs) -> Result<()> {
 fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()> {
     // Lazy channels spawn their connection tasks on the ambient runtime.
     let _context = runtime.enter();
-    let channel: Channel = runtime.block_on(
-        Endpoint::from_shared(uri(&args.learner))?
-            .tcp_nodelay(true)
-            .connect_timeout(Duration::from_secs(5))
-            .connect(),
-    )?;
+    let channel: Channel =
+        runtime.block_on(selftransfer_advisor::client::endpoint(&args.learner)?.connect())?;
     let mut learner = LearnerServiceClient::new(channel)
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20);

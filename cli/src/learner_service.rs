@@ -144,19 +144,11 @@ impl Core {
             },
         );
         let cfg = &self.trainer.cfg;
-        let spec = &self.trainer.spec;
-        let space = |s: &selftransfer_envs::BoxSpace| pb::BoxSpace {
-            low: s.low.clone(),
-            high: s.high.clone(),
-        };
         pb::RegisterResponse {
             run_id,
-            env: Some(pb::EnvSpec {
-                name: spec.name.to_owned(),
-                observation_space: Some(space(&spec.observation_space)),
-                action_space: Some(space(&spec.action_space)),
-                max_episode_steps: spec.max_episode_steps,
-            }),
+            env: Some(selftransfer_advisor::service::env_spec_to_proto(
+                &self.trainer.spec,
+            )),
             method: cfg.method.name().to_owned(),
             intersection: self
                 .trainer
