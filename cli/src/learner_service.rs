@@ -73,21 +73,29 @@ enum Command {
     },
 }
 
-/// A transition waiting for the end of its episode.
-struct Staged {
+/// The transitions of an unfinished episode, flat (row i of `obs` is `obs[i * obs_dim..]`),
+/// waiting for the episode's end.
+#[derive(Default)]
+struct StagedEpisode {
     obs: Vec<f32>,
-    action: Vec<f32>,
-    reward: f32,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
     next_obs: Vec<f32>,
-    terminated: bool,
-    advised: bool,
+    terminated: Vec<bool>,
+    advised: Vec<bool>,
+}
+
+impl StagedEpisode {
+    fn len(&self) -> usize {
+        self.rewards.len()
+    }
 }
 
 struct ActorState {
     last_sequence: Option<u64>,
     last_seen: Instant,
     /// Unfinished episodes, by the actor's env index.
-    episodes: HashMap<u32, Vec<Staged>>,
+    episodes: HashMap<u32, StagedEpisode>,
 }
 
 /// The trainer thread's state.
@@ -221,14 +229,16 @@ impl Core {
         let mut finished = Vec::new();
         for i in 0..n {
             let episode = actor.episodes.entry(b.env_index[i]).or_default();
-            episode.push(Staged {
-                obs: b.obs[i * obs_dim..(i + 1) * obs_dim].to_vec(),
-                action: b.actions[i * act_dim..(i + 1) * act_dim].to_vec(),
-                reward: b.rewards[i],
-                next_obs: b.next_obs[i * obs_dim..(i + 1) * obs_dim].to_vec(),
-                terminated: b.terminated[i],
-                advised: b.advised[i],
-            });
+            let (o, a) = (
+                i * obs_dim..(i + 1) * obs_dim,
+                i * act_dim..(i + 1) * act_dim,
+            );
+            episode.obs.extend_from_slice(&b.obs[o.clone()]);
+            episode.actions.extend_from_slice(&b.actions[a]);
+            episode.rewards.push(b.rewards[i]);
+            episode.next_obs.extend_from_slice(&b.next_obs[o]);
+            episode.terminated.push(b.terminated[i]);
+            episode.advised.push(b.advised[i]);
             if b.episode_end[i] {
                 finished.push(std::mem::take(episode));
             }
@@ -241,26 +251,31 @@ impl Core {
 
     /// Inserts a finished episode step by step (running due updates after each, as the
     /// embedded loop does), then books it.
-    fn insert_episode(&mut self, episode: Vec<Staged>) -> Result<()> {
+    fn insert_episode(&mut self, episode: StagedEpisode) -> Result<()> {
+        let (obs_dim, act_dim) = (self.trainer.spec.obs_dim(), self.trainer.spec.act_dim());
         let mut advice = EpisodeAdvice::default();
         let mut episode_return = 0.0;
-        for t in &episode {
+        for i in 0..episode.len() {
+            let (o, a) = (
+                i * obs_dim..(i + 1) * obs_dim,
+                i * act_dim..(i + 1) * act_dim,
+            );
             self.trainer.learner.insert(&Transition {
-                obs: &t.obs,
-                action: &t.action,
-                reward: t.reward,
-                next_obs: &t.next_obs,
-                terminated: t.terminated,
+                obs: &episode.obs[o.clone()],
+                action: &episode.actions[a],
+                reward: episode.rewards[i],
+                next_obs: &episode.next_obs[o],
+                terminated: episode.terminated[i],
             });
             advice.record(
-                if t.advised {
+                if episode.advised[i] {
                     ActionSource::Advisor
                 } else {
                     ActionSource::Learner
                 },
                 None,
             );
-            episode_return += f64::from(t.reward);
+            episode_return += f64::from(episode.rewards[i]);
             self.trainer.train_due()?;
         }
         let switched = self
@@ -312,7 +327,7 @@ impl Core {
         }
         for id in dead {
             if let Some(actor) = self.actors.remove(&id) {
-                let lost: usize = actor.episodes.values().map(Vec::len).sum();
+                let lost: usize = actor.episodes.values().map(StagedEpisode::len).sum();
                 self.dropped += lost as u64;
                 tracing::warn!(run_id = %id, dropped_transitions = lost, "actor timed out");
             }
