@@ -8,7 +8,8 @@ use anyhow::{Context, Result, bail};
 
 use crate::config::TrainConfig;
 use crate::metrics::{EpisodeRow, read_rows};
-use crate::plot::{Band, bands, mean_ci95, moving_average};
+use crate::plot::{Band, Panel, figure, moving_average};
+use crate::stats::mean_ci95;
 
 pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> Result<()> {
     // (env, method) -> per-seed smoothed returns; plus the switch episodes.
@@ -36,7 +37,7 @@ pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> 
     }
     let mut table = String::from("method,episode,mean_return,ci95_half_width,seeds\n");
     let mut curves = Vec::new();
-    for (label, seeds) in &groups {
+    for (color, (label, seeds)) in groups.iter().enumerate() {
         let episodes = seeds.iter().map(Vec::len).min().unwrap_or(0);
         let (mut mean, mut half_width) = (Vec::new(), Vec::new());
         for e in 0..episodes {
@@ -48,6 +49,8 @@ pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> 
         }
         curves.push(Band {
             label: label.clone(),
+            color,
+            x0: 1.0,
             mean,
             half_width,
             seeds: seeds.len(),
@@ -60,9 +63,19 @@ pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> 
     let caption = format!(
         "Shaded: 95% Student-t confidence interval of the mean across seeds. Each run's returns are smoothed by a moving mean over {window} episodes. Dashed: the Self-Transfer switch."
     );
-    let tmp = out.with_extension("tmp.png");
-    bands(&tmp, &title, &caption, &curves, &markers)?;
-    std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
+    let panel = Panel {
+        title: String::new(),
+        x_desc: "episode".into(),
+        y_desc: "episode return".into(),
+        bands: curves,
+        markers: markers.into_iter().map(|m| (m, 7)).collect(),
+        zero_line: false,
+    };
+    if out.extension().is_none_or(|e| e != "png") {
+        bail!("--out must name a .png file (an .svg is written beside it)");
+    }
+    figure(&out.with_extension(""), &title, &caption, &[panel])
+        .with_context(|| format!("writing {}", out.display()))?;
     selftransfer_policy::io::write_atomic(&out.with_extension("csv"), table.as_bytes())?;
     Ok(())
 }

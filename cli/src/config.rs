@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use selftransfer_learner::{Preset, ReplayOnReset, SacConfig, SelfTransferConfig};
+use selftransfer_learner::{DpdConfig, Preset, ReplayOnReset, SacConfig, SelfTransferConfig};
 use selftransfer_policy::intersection::Method as IntersectionMethod;
 use serde::{Deserialize, Serialize};
 
@@ -23,6 +23,9 @@ pub enum Method {
     StMin,
     /// Self-Transfer with Probabilistic Policy Reuse.
     StPpr,
+    /// Dual Policy Distillation: two SAC learners sharing the step budget, each distilled
+    /// toward the other where the other's critic says it is better.
+    Dpd,
 }
 
 impl Method {
@@ -34,13 +37,14 @@ impl Method {
             Method::StGauss => "st-gauss",
             Method::StMin => "st-min",
             Method::StPpr => "st-ppr",
+            Method::Dpd => "dpd",
         }
     }
 
     /// The intersection method of a Self-Transfer method (`None` for plain SAC).
     pub fn intersection(self) -> Option<IntersectionMethod> {
         match self {
-            Method::Sac => None,
+            Method::Sac | Method::Dpd => None,
             Method::StPi => Some(IntersectionMethod::Sampled),
             Method::StGauss => Some(IntersectionMethod::GaussianProduct),
             Method::StMin => Some(IntersectionMethod::Min),
@@ -80,6 +84,9 @@ pub struct TrainConfig {
     pub advisor: Option<PathBuf>,
     #[serde(default)]
     pub self_transfer: SelfTransferConfig,
+    /// Dual Policy Distillation (method dpd).
+    #[serde(default)]
+    pub dpd: DpdConfig,
     pub sac: SacConfig,
 }
 
@@ -146,6 +153,15 @@ pub struct TrainArgs {
     /// Advise from the first step with this snapshot or TorchScript module.
     #[arg(long, help_heading = "Self-Transfer")]
     pub advisor: Option<PathBuf>,
+    /// beta, the temperature of the distillation weight (default 1).
+    #[arg(long, help_heading = "Dual Policy Distillation")]
+    pub dpd_beta: Option<f64>,
+    /// States per distillation step (default 512).
+    #[arg(long, help_heading = "Dual Policy Distillation")]
+    pub dpd_batch_size: Option<usize>,
+    /// Distillation learning rate (default: the actor's).
+    #[arg(long, help_heading = "Dual Policy Distillation")]
+    pub dpd_lr: Option<f64>,
     #[command(flatten)]
     pub sac: SacArgs,
 }
@@ -232,6 +248,7 @@ impl TrainConfig {
             psi: 0.1,
             advisor: None,
             self_transfer: SelfTransferConfig::default(),
+            dpd: DpdConfig::default(),
             sac: SacConfig::preset(preset),
         }
     }
@@ -290,6 +307,15 @@ impl TrainConfig {
         }
         st.random_phase_again |= args.random_phase_again;
         st.same_init |= args.same_init;
+        if let Some(v) = args.dpd_beta {
+            cfg.dpd.beta = v;
+        }
+        if let Some(v) = args.dpd_batch_size {
+            cfg.dpd.batch_size = v;
+        }
+        if args.dpd_lr.is_some() {
+            cfg.dpd.lr = args.dpd_lr;
+        }
         args.sac.apply(&mut cfg.sac);
         cfg.validate()?;
         Ok(cfg)
@@ -310,7 +336,21 @@ impl TrainConfig {
                 self.candidates
             );
         }
-        if self.advisor.is_some() && self.method == Method::Sac {
+        if self.method == Method::Dpd {
+            if !self.dpd.beta.is_finite()
+                || self.dpd.batch_size == 0
+                || self.dpd.batch_size > 1 << 20
+            {
+                bail!("--dpd-beta must be finite and --dpd-batch-size in 1..=1048576");
+            }
+            if self.dpd.lr.is_some_and(|lr| !(lr > 0.0 && lr.is_finite())) {
+                bail!("--dpd-lr must be positive");
+            }
+            if self.steps < 2 {
+                bail!("dpd splits --steps between two learners: give at least 2");
+            }
+        }
+        if self.advisor.is_some() && matches!(self.method, Method::Sac | Method::Dpd) {
             bail!("--advisor needs a Self-Transfer method (st-pi, st-gauss, st-min, st-ppr)");
         }
         Ok(())

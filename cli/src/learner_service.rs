@@ -16,7 +16,7 @@ use std::pin::Pin;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use selftransfer_actor::ActionSource;
 use selftransfer_advisor::AdvisorClient;
@@ -548,6 +548,11 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         TrainConfig::resolve(&args.train)?
     };
     let token = crate::serve::admin_token(args.admin_token_file.as_ref())?;
+    if cfg.method == crate::config::Method::Dpd {
+        bail!(
+            "--method dpd runs embedded only for now (`selftransfer train --method dpd`): the learner service holds one learner"
+        );
+    }
     if cfg.method.intersection().is_some() && args.advisor_addr.is_none() {
         anyhow::bail!(
             "--method {} needs --advisor-addr (the advisor service)",

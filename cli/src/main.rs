@@ -6,11 +6,15 @@ mod bench;
 mod bench_advisor;
 mod compare;
 mod config;
+mod dpd;
+mod experiment;
+mod figures;
 mod learner_service;
 mod metrics;
 mod plot;
 mod render;
 mod serve;
+mod stats;
 mod tensorboard;
 mod train;
 
@@ -86,19 +90,45 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Mean learning curves of runs grouped by method, with 95% confidence bands across
-    /// seeds (PNG, plus the numbers as CSV beside it).
+    /// Learning curves with 95% confidence bands across seeds. Given one experiment folder
+    /// (with manifest.json): the paper's Figure 1 and Figure 2 per environment and a summary
+    /// table (PNG, SVG, Markdown, CSV). Given run folders: their curves grouped by method.
     Plot {
-        /// Run folders (each with config.toml and metrics.csv).
+        /// An experiment folder, or run folders (each with config.toml and metrics.csv).
         #[arg(required = true)]
         runs: Vec<PathBuf>,
+        /// Where to write: a folder for an experiment (default EXPERIMENT_DIR/figures), a
+        /// .png file for run folders (an .svg and a .csv are written beside it).
         #[arg(long)]
-        out: PathBuf,
-        /// Moving-mean window over episodes, applied to each run before averaging.
-        #[arg(long, default_value_t = 5)]
-        window: usize,
+        out: Option<PathBuf>,
+        /// Moving-mean window over episodes, applied to each run before averaging (default:
+        /// 5 for run folders; a twentieth of the episodes, 1 to 50, per experiment env).
+        #[arg(long)]
+        window: Option<usize>,
+        /// The method the gains are measured against (experiments).
+        #[arg(long, default_value = "sac")]
+        baseline: String,
         #[arg(long)]
         title: Option<String>,
+    },
+    /// Run a grid of environments x methods x seeds (a TOML spec) as parallel `train`
+    /// processes, one run folder each; resumable, with a manifest of every run's command,
+    /// git revision and configuration.
+    Experiment {
+        /// The experiment spec (see experiments/*.toml).
+        spec: PathBuf,
+        /// The experiment folder (default: runs/experiments/NAME).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Runs at once (default: cores / the spec's threads per run).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Print every run's command and stop.
+        #[arg(long)]
+        dry_run: bool,
+        /// Print the summary as JSON instead of a progress bar.
+        #[arg(long)]
+        json: bool,
     },
     /// Serve a frozen advisor over gRPC (selftransfer.v1.AdvisorService, the standard health
     /// service and server reflection; Prometheus metrics with --metrics-listen).
@@ -293,7 +323,11 @@ fn run(cli: Cli) -> Result<()> {
                 resume: resume.is_some(),
                 progress: !json,
             };
-            let summary = train::run(&cfg, &opts)?;
+            let summary = if cfg.method == config::Method::Dpd {
+                dpd::run(&cfg, &opts)?
+            } else {
+                train::run(&cfg, &opts)?
+            };
             if json {
                 println!("{}", serde_json::to_string(&summary)?);
             } else {
@@ -348,10 +382,27 @@ fn run(cli: Cli) -> Result<()> {
             runs,
             out,
             window,
+            baseline,
             title,
         } => {
-            compare::run(&runs, &out, window.max(1), title.as_deref())?;
-            println!("{}", out.display());
+            if let [dir] = runs.as_slice()
+                && dir.join("manifest.json").is_file()
+            {
+                let opts = figures::PlotOptions {
+                    out: out.unwrap_or_else(|| dir.join("figures")),
+                    window,
+                    baseline,
+                };
+                let written = figures::run(dir, &opts)?;
+                print!("{}", written.summary_markdown);
+                for f in written.files {
+                    eprintln!("wrote {}", f.display());
+                }
+            } else {
+                let out = out.context("--out is required when plotting run folders")?;
+                compare::run(&runs, &out, window.unwrap_or(5).max(1), title.as_deref())?;
+                println!("{}", out.display());
+            }
         }
         Command::Render {
             env,
@@ -412,6 +463,42 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(env.spec())?);
             }
         },
+        Command::Experiment {
+            spec,
+            out,
+            jobs,
+            dry_run,
+            json,
+        } => {
+            let parsed = experiment::ExperimentSpec::load(&spec)?;
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let opts = experiment::ExperimentOptions {
+                out: out.unwrap_or_else(|| Path::new("runs/experiments").join(&parsed.name)),
+                jobs: jobs.unwrap_or((cores / parsed.threads.max(1)).max(1)),
+                dry_run,
+                progress: !json,
+            };
+            if opts.jobs == 0 {
+                bail!("--jobs must be positive");
+            }
+            let summary = experiment::run(&spec, &opts)?;
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else if !dry_run {
+                eprintln!(
+                    "{} runs: {} finished now, {} already done, {} failed, in {:.0}s; results in {}",
+                    summary.runs,
+                    summary.finished,
+                    summary.skipped,
+                    summary.failed.len(),
+                    summary.wall_s,
+                    summary.out
+                );
+            }
+            if !summary.failed.is_empty() {
+                bail!("failed runs: {}", summary.failed.join(", "));
+            }
+        }
         Command::Advisor(args) => serve::advisor(args)?,
         Command::Advise(args) => advise::advise(args)?,
         Command::Learner(args) => learner_service::learner(args)?,

@@ -26,6 +26,9 @@ pub struct EpisodeRow {
     /// Version of the advisor in use (0: none yet; Self-Transfer generation otherwise).
     #[serde(default)]
     pub advisor_version: u32,
+    /// Which learner ran the episode (0, or 0/1 for Dual Policy Distillation).
+    #[serde(default)]
+    pub learner: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -107,6 +110,7 @@ mod tests {
             advisor_share: 0.0,
             mean_accepted_index: None,
             advisor_version: 0,
+            learner: 0,
         }
     }
 
@@ -129,7 +133,7 @@ mod tests {
         );
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.starts_with(
-            "episode,step,return,length,wall_s,advisor_share,mean_accepted_index,advisor_version\n"
+            "episode,step,return,length,wall_s,advisor_share,mean_accepted_index,advisor_version,learner\n"
         ));
     }
 }

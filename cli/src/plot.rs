@@ -130,169 +130,232 @@ mod tests {
     }
 }
 
-/// Two-sided 95% critical value of Student's t with `df` degrees of freedom.
-pub fn t95(df: usize) -> f64 {
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match df {
-        0 => f64::NAN,
-        1..=30 => TABLE[df - 1],
-        _ => 1.96 + 2.4 / df as f64,
-    }
-}
-
-/// Mean and half-width of the 95% confidence interval of the mean (Student's t).
-pub fn mean_ci95(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len();
-    let mean = xs.iter().sum::<f64>() / n as f64;
-    if n < 2 {
-        return (mean, f64::NAN);
-    }
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-    (mean, t95(n - 1) * (var / n as f64).sqrt())
-}
-
-/// One method's curve: per episode, the mean over seeds and the 95% interval.
+/// One curve of a panel: per x, the mean over seeds and the half-width of its 95% interval.
 pub struct Band {
     pub label: String,
+    /// Index into the palette, so that one method has one colour in every figure.
+    pub color: usize,
+    /// x of the first point (the points are 1 apart).
+    pub x0: f64,
     pub mean: Vec<f64>,
     pub half_width: Vec<f64>,
     pub seeds: usize,
 }
 
-/// Mean learning curves with 95% confidence bands across seeds against episodes, and
-/// vertical lines at `markers` (episode numbers).
-pub fn bands(
-    path: &Path,
+/// One chart: bands, dashed vertical lines at (x, palette index), and optionally a zero line.
+pub struct Panel {
+    pub title: String,
+    pub x_desc: String,
+    pub y_desc: String,
+    pub bands: Vec<Band>,
+    pub markers: Vec<(f64, usize)>,
+    pub zero_line: bool,
+}
+
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+    RGBColor(140, 86, 75),
+    RGBColor(0, 0, 0),
+];
+
+fn color(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+/// Panels stacked vertically under a title, with a caption line at the bottom.
+fn draw_panels<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
     caption: &str,
-    bands: &[Band],
-    markers: &[f64],
-) -> Result<()> {
+    panels: &[Panel],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
+    root.fill(&WHITE).map_err(e)?;
+    let (_, height) = root.dim_in_pixel();
+    let (head, rest) = root.split_vertically(36);
+    head.draw_text(title, &("sans-serif", 22).into_text_style(&head), (12, 8))
+        .map_err(e)?;
+    let (body, foot) = rest.split_vertically(height as i32 - 36 - 30);
+    foot.draw_text(caption, &("sans-serif", 13).into_text_style(&foot), (12, 6))
+        .map_err(e)?;
+    for (area, panel) in body.split_evenly((panels.len(), 1)).iter().zip(panels) {
+        let points = || {
+            panel.bands.iter().flat_map(|b| {
+                b.mean
+                    .iter()
+                    .zip(&b.half_width)
+                    .flat_map(|(m, h)| [m - h.max(0.0), m + h.max(0.0), *m])
+            })
+        };
+        let lo = points()
+            .filter(|v| v.is_finite())
+            .fold(f64::INFINITY, f64::min);
+        let hi = points()
+            .filter(|v| v.is_finite())
+            .fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = if lo.is_finite() {
+            (lo, hi)
+        } else {
+            (-1.0, 1.0)
+        };
+        let pad = ((hi - lo) * 0.05).max(1.0);
+        let (lo, hi) = (lo - pad, hi + pad);
+        let x_max = panel
+            .bands
+            .iter()
+            .map(|b| b.x0 + b.mean.len() as f64 - 1.0)
+            .fold(1.0, f64::max);
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(64)
+            .build_cartesian_2d(0.0..x_max, lo..hi)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(panel.x_desc.as_str())
+            .y_desc(panel.y_desc.as_str())
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(e)?;
+        if panel.zero_line {
+            chart
+                .draw_series(LineSeries::new([(0.0, 0.0), (x_max, 0.0)], BLACK.mix(0.5)))
+                .map_err(e)?;
+        }
+        for b in &panel.bands {
+            let c = color(b.color);
+            let x = |i: usize| b.x0 + i as f64;
+            let upper = b
+                .mean
+                .iter()
+                .zip(&b.half_width)
+                .enumerate()
+                .map(|(i, (m, h))| (x(i), m + h.max(0.0)));
+            let lower: Vec<_> = b
+                .mean
+                .iter()
+                .zip(&b.half_width)
+                .enumerate()
+                .map(|(i, (m, h))| (x(i), m - h.max(0.0)))
+                .collect();
+            let polygon: Vec<(f64, f64)> = upper
+                .chain(lower.into_iter().rev())
+                .filter(|p| p.1.is_finite())
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(polygon, c.mix(0.15))))
+                .map_err(e)?;
+            chart
+                .draw_series(LineSeries::new(
+                    b.mean.iter().enumerate().map(|(i, m)| (x(i), *m)),
+                    c.stroke_width(2),
+                ))
+                .map_err(e)?
+                .label(format!("{} ({} seeds)", b.label, b.seeds))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        for &(m, ci) in &panel.markers {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(m, lo), (m, hi)],
+                    6,
+                    4,
+                    color(ci).stroke_width(1),
+                ))
+                .map_err(e)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Writes the panels as `stem.png` and `stem.svg` (each atomically: drawn to a temporary
+/// file, then renamed).
+pub fn figure(stem: &Path, title: &str, caption: &str, panels: &[Panel]) -> Result<()> {
     register_font();
-    let episodes = bands.iter().map(|b| b.mean.len()).max().unwrap_or(0);
-    if episodes == 0 {
+    if panels
+        .iter()
+        .all(|p| p.bands.iter().all(|b| b.mean.is_empty()))
+    {
         return Err(anyhow!("nothing to plot"));
     }
-    let lo = bands
-        .iter()
-        .flat_map(|b| {
-            b.mean
-                .iter()
-                .zip(&b.half_width)
-                .map(|(m, h)| m - h.max(0.0))
-        })
-        .filter(|v| v.is_finite())
-        .fold(f64::INFINITY, f64::min);
-    let hi = bands
-        .iter()
-        .flat_map(|b| {
-            b.mean
-                .iter()
-                .zip(&b.half_width)
-                .map(|(m, h)| m + h.max(0.0))
-        })
-        .filter(|v| v.is_finite())
-        .fold(f64::NEG_INFINITY, f64::max);
-    let pad = ((hi - lo) * 0.05).max(1.0);
-    let root = BitMapBackend::new(path, (1000, 620)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let (top, bottom) = root.split_vertically(590);
-    bottom
-        .draw_text(
-            caption,
-            &("sans-serif", 13).into_text_style(&bottom),
-            (12, 6),
-        )
-        .map_err(|e| anyhow!("{e}"))?;
-    let mut chart = ChartBuilder::on(&top)
-        .caption(title, ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..episodes as f64, (lo - pad)..(hi + pad))
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("episode")
-        .y_desc("episode return")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
-    for (b, color) in bands.iter().zip(palette.iter().cycle()) {
-        let upper: Vec<(f64, f64)> = b
-            .mean
-            .iter()
-            .zip(&b.half_width)
-            .enumerate()
-            .map(|(i, (m, h))| (i as f64 + 1.0, m + h.max(0.0)))
-            .collect();
-        let lower: Vec<(f64, f64)> = b
-            .mean
-            .iter()
-            .zip(&b.half_width)
-            .enumerate()
-            .map(|(i, (m, h))| (i as f64 + 1.0, m - h.max(0.0)))
-            .rev()
-            .collect();
-        let polygon: Vec<(f64, f64)> = upper
-            .into_iter()
-            .chain(lower)
-            .filter(|p| p.1.is_finite())
-            .collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(polygon, color.mix(0.15))))
-            .map_err(|e| anyhow!("{e}"))?;
-        let color = *color;
-        chart
-            .draw_series(LineSeries::new(
-                b.mean.iter().enumerate().map(|(i, m)| (i as f64 + 1.0, *m)),
-                color.stroke_width(2),
-            ))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(format!("{} ({} seeds)", b.label, b.seeds))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
+    let size = (1000, 36 + 30 + 420 * panels.len().max(1) as u32);
+    let name = stem
+        .file_name()
+        .ok_or_else(|| anyhow!("{} is not a file name", stem.display()))?
+        .to_string_lossy()
+        .into_owned();
+    for ext in ["png", "svg"] {
+        let path = stem.with_file_name(format!("{name}.{ext}"));
+        let tmp = stem.with_file_name(format!(".{name}.tmp.{ext}"));
+        if ext == "png" {
+            draw_panels(
+                BitMapBackend::new(&tmp, size).into_drawing_area(),
+                title,
+                caption,
+                panels,
+            )?;
+        } else {
+            draw_panels(
+                SVGBackend::new(&tmp, size).into_drawing_area(),
+                title,
+                caption,
+                panels,
+            )?;
+        }
+        std::fs::rename(&tmp, &path).map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     }
-    for &m in markers {
-        chart
-            .draw_series(DashedLineSeries::new(
-                [(m, lo - pad), (m, hi + pad)],
-                6,
-                4,
-                BLACK.stroke_width(1),
-            ))
-            .map_err(|e| anyhow!("{e}"))?;
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
 
 #[cfg(test)]
-mod stats_tests {
+mod figure_tests {
     use super::*;
 
     #[test]
-    fn ci_by_hand() {
-        // xs = 1, 2, 3, 4: mean 2.5, sample sd sqrt(5/3), t(3) = 3.182:
-        // half-width = 3.182 * sqrt(5/3) / 2 = 2.0540...
-        let (m, h) = mean_ci95(&[1.0, 2.0, 3.0, 4.0]);
-        assert_eq!(m, 2.5);
-        assert!((h - 3.182 * (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-12);
-        assert!(mean_ci95(&[7.0]).1.is_nan());
-        assert_eq!(t95(10), 2.228);
+    fn writes_png_and_svg() {
+        let dir = tempfile::tempdir().unwrap();
+        let band = |label: &str, c| Band {
+            label: label.into(),
+            color: c,
+            x0: 1.0,
+            mean: vec![-3.0, -2.0, -1.0],
+            half_width: vec![1.0, f64::NAN, 0.5],
+            seeds: 2,
+        };
+        let panel = Panel {
+            title: "env".into(),
+            x_desc: "episode".into(),
+            y_desc: "return".into(),
+            bands: vec![band("a", 0), band("b", 1)],
+            markers: vec![(2.0, 1)],
+            zero_line: true,
+        };
+        figure(&dir.path().join("fig"), "t", "caption", &[panel]).unwrap();
+        let png = std::fs::read(dir.path().join("fig.png")).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+        let svg = std::fs::read_to_string(dir.path().join("fig.svg")).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("caption"));
+        assert!(figure(&dir.path().join("empty"), "t", "c", &[]).is_err());
     }
 }

@@ -26,7 +26,7 @@ struct LoopState {
 }
 
 /// Summary of a finished run.
-#[derive(Debug, Serialize)]
+#[derive(Clone, Debug, Serialize)]
 pub struct TrainSummary {
     pub episodes: u64,
     pub env_steps: u64,
@@ -34,6 +34,10 @@ pub struct TrainSummary {
     pub last10_mean_return: f64,
     pub wall_s: f64,
     pub steps_per_sec: f64,
+    /// Dual Policy Distillation: each learner's own numbers (the fields above are both
+    /// learners together, with the better learner's last-10 return).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub learners: Vec<TrainSummary>,
 }
 
 pub struct RunOptions {
@@ -221,6 +225,11 @@ impl Trainer {
             / self.started.elapsed().as_secs_f64().max(1e-9)
     }
 
+    /// Seconds of training in this run folder, earlier sessions included.
+    pub fn wall_s(&self) -> f64 {
+        self.wall_before + self.started.elapsed().as_secs_f64()
+    }
+
     pub fn last_mean_return(&self, n: usize) -> f64 {
         last_mean(&self.recent, n)
     }
@@ -247,6 +256,7 @@ impl Trainer {
             advisor_share: advice.share(),
             mean_accepted_index: advice.mean_accepted_index(),
             advisor_version: c.generation,
+            learner: 0,
         })?;
         let mut switched = false;
         if self.self_transfer
@@ -323,6 +333,7 @@ impl Trainer {
             last10_mean_return: last_mean(&self.recent, 10),
             wall_s,
             steps_per_sec: self.steps_per_sec(),
+            learners: Vec::new(),
         })
     }
 }
@@ -343,15 +354,48 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     );
     bar.set_position(trainer.learner.counters.env_steps);
 
-    let env = selftransfer_envs::make(&cfg.env)?;
-    let mut rollout = Rollout::new(env, cfg.seed, trainer.learner.counters.episodes);
-    let mut selector = ActionSelector::new(trainer.spec.act_dim());
-    let mut advice = EpisodeAdvice::default();
-
+    let mut worker = Worker::new(&trainer)?;
     while !trainer.done() {
+        let episode_end = worker.step(&mut trainer)?;
+        bar.inc(1);
+        if let Some((episode_return, _)) = episode_end {
+            bar.set_message(format!(
+                "ep {} | return {:.1} (last 10: {:.1}) | {:.0} steps/s",
+                trainer.learner.counters.episodes,
+                episode_return,
+                trainer.last_mean_return(10),
+                trainer.steps_per_sec()
+            ));
+        }
+    }
+    bar.finish();
+    trainer.finish()
+}
+
+/// The rollout side of the embedded run: one environment stepped with the trainer's policy.
+pub struct Worker {
+    rollout: Rollout,
+    selector: ActionSelector,
+    advice: EpisodeAdvice,
+}
+
+impl Worker {
+    /// A rollout seeded by the run's seed, continuing at the trainer's episode count.
+    pub fn new(trainer: &Trainer) -> Result<Self> {
+        let env = selftransfer_envs::make(&trainer.cfg.env)?;
+        Ok(Self {
+            rollout: Rollout::new(env, trainer.cfg.seed, trainer.learner.counters.episodes),
+            selector: ActionSelector::new(trainer.spec.act_dim()),
+            advice: EpisodeAdvice::default(),
+        })
+    }
+
+    /// One environment step: choose the action, insert the transition, run the updates that
+    /// are due, and book the episode if it ended. Returns the ended episode's (return, length).
+    pub fn step(&mut self, trainer: &mut Trainer) -> Result<Option<(f64, u32)>> {
         let choice = trainer.choice();
-        let (obs, action) = rollout.obs_and_action_mut();
-        let decision = selector.select(
+        let (obs, action) = self.rollout.obs_and_action_mut();
+        let decision = self.selector.select(
             choice,
             Some(&trainer.learner.sac.actor),
             trainer.advisor.as_ref(),
@@ -359,12 +403,12 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
             &mut trainer.state.actor_rng,
             action,
         );
-        advice.record(
+        self.advice.record(
             decision.source,
             decision.outcome.and_then(|o| o.accepted_index),
         );
         let learner = &mut trainer.learner;
-        let episode_end = rollout.step(|r| {
+        let episode_end = self.rollout.step(|r| {
             learner.insert(&Transition {
                 obs: r.obs,
                 action: r.action,
@@ -375,22 +419,13 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
             r.episode_end
         });
         trainer.train_due()?;
-        bar.inc(1);
-
-        if let Some(end) = episode_end {
-            trainer.end_episode(end.episode_return, end.length, &advice)?;
-            advice = EpisodeAdvice::default();
-            bar.set_message(format!(
-                "ep {} | return {:.1} (last 10: {:.1}) | {:.0} steps/s",
-                trainer.learner.counters.episodes,
-                end.episode_return,
-                trainer.last_mean_return(10),
-                trainer.steps_per_sec()
-            ));
-        }
+        let Some(end) = episode_end else {
+            return Ok(None);
+        };
+        trainer.end_episode(end.episode_return, end.length, &self.advice)?;
+        self.advice = EpisodeAdvice::default();
+        Ok(Some((end.episode_return, end.length)))
     }
-    bar.finish();
-    trainer.finish()
 }
 
 fn save_checkpoint(

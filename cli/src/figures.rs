@@ -1,0 +1,366 @@
+//! `selftransfer plot EXPERIMENT_DIR`: the paper's two figures and a summary table, from the
+//! runs of an experiment folder (its manifest.json and each run's metrics.csv).
+//!
+//! - Figure 1 (`figure1.png`/`.svg`): per environment, the mean return against episodes of each
+//!   method, 95% confidence bands across seeds, dashed lines at the advisor switch.
+//! - Figure 2 (`figure2.png`/`.svg`): per environment, each method's gain over the baseline
+//!   (mean return minus the baseline's) with its 95% Welch interval.
+//! - `summary.md` / `summary.csv`: final return, area under the curve, and the gain over the
+//!   baseline of both, with 95% Welch intervals and p-values.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+use crate::experiment::Manifest;
+use crate::metrics::{EpisodeRow, read_rows};
+use crate::plot::{Band, Panel, figure, moving_average};
+use crate::stats::{mean_ci95, welch};
+
+/// Episodes averaged for a run's final return.
+pub const FINAL_EPISODES: usize = 10;
+
+/// One seed's episode returns.
+struct SeedRun {
+    returns: Vec<f64>,
+}
+
+/// One method (variant) on one environment.
+struct Group {
+    color: usize,
+    /// Episodes at which the advisor switched (Self-Transfer methods).
+    switches: Vec<f64>,
+    seeds: Vec<SeedRun>,
+}
+
+impl Group {
+    /// Episodes that every seed reached.
+    fn common_episodes(&self) -> usize {
+        self.seeds
+            .iter()
+            .map(|s| s.returns.len())
+            .min()
+            .unwrap_or(0)
+    }
+
+    /// Per episode, each seed's smoothed return.
+    fn smoothed(&self, window: usize) -> Vec<Vec<f64>> {
+        self.seeds
+            .iter()
+            .map(|s| moving_average(&s.returns, window))
+            .collect()
+    }
+}
+
+pub struct PlotOptions {
+    pub out: PathBuf,
+    /// Moving-mean window (episodes); `None`: per environment, a twentieth of its episodes.
+    pub window: Option<usize>,
+    pub baseline: String,
+}
+
+/// What `plot` wrote.
+pub struct Written {
+    pub files: Vec<PathBuf>,
+    pub summary_markdown: String,
+}
+
+fn load(dir: &Path) -> Result<(Manifest, BTreeMap<String, BTreeMap<String, Group>>)> {
+    let manifest = Manifest::load(dir)?;
+    let mut labels: Vec<&str> = Vec::new();
+    for r in &manifest.runs {
+        if !labels.contains(&r.run.label.as_str()) {
+            labels.push(&r.run.label);
+        }
+    }
+    let mut envs: BTreeMap<String, BTreeMap<String, Group>> = BTreeMap::new();
+    for r in &manifest.runs {
+        let metrics = dir.join(&r.run.id).join("metrics.csv");
+        if !metrics.is_file() {
+            continue;
+        }
+        let rows: Vec<EpisodeRow> = read_rows(&metrics)?;
+        if rows.is_empty() {
+            continue;
+        }
+        let color = labels
+            .iter()
+            .position(|l| *l == r.run.label)
+            .expect("label listed");
+        let group = envs
+            .entry(r.run.env.clone())
+            .or_default()
+            .entry(r.run.label.clone())
+            .or_insert_with(|| Group {
+                color,
+                switches: Vec::new(),
+                seeds: Vec::new(),
+            });
+        let cfg = &r.run.config;
+        if cfg.method.intersection().is_some() && cfg.advisor.is_none() {
+            let st = &cfg.self_transfer;
+            for g in 1..=st.generations.max(1) as u64 {
+                let e = (g * st.advisor_episodes) as f64 + 0.5;
+                if !group.switches.contains(&e) {
+                    group.switches.push(e);
+                }
+            }
+        }
+        group.seeds.push(SeedRun {
+            returns: rows.iter().map(|r| r.episode_return).collect(),
+        });
+    }
+    if envs.is_empty() {
+        bail!("{} holds no run with finished episodes yet", dir.display());
+    }
+    Ok((manifest, envs))
+}
+
+fn auto_window(episodes: usize) -> usize {
+    (episodes / 20).clamp(1, 50)
+}
+
+/// Per-seed values for the summary: the mean of the last episodes, and the mean over
+/// episodes 1..=horizon (the area under the curve divided by its width).
+fn final_and_auc(g: &Group, horizon: usize) -> (Vec<f64>, Vec<f64>) {
+    g.seeds
+        .iter()
+        .map(|s| {
+            let tail = &s.returns[s.returns.len().saturating_sub(FINAL_EPISODES)..];
+            let head = &s.returns[..horizon.min(s.returns.len())];
+            (
+                tail.iter().sum::<f64>() / tail.len() as f64,
+                head.iter().sum::<f64>() / head.len() as f64,
+            )
+        })
+        .unzip()
+}
+
+fn fmt_ci(m: f64, h: f64) -> String {
+    if h.is_finite() {
+        format!("{m:.1} ± {h:.1}")
+    } else {
+        format!("{m:.1}")
+    }
+}
+
+pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
+    let (manifest, envs) = load(dir)?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    let mut fig1 = Vec::new();
+    let mut fig2 = Vec::new();
+    let mut curves_csv = String::from("figure,env,method,episode,mean,ci95_half_width,seeds\n");
+    let mut csv = String::from(
+        "env,method,seeds,episodes_common,final_return,final_ci95,auc,auc_ci95,gain_final,gain_final_ci95,p_final,gain_auc,gain_auc_ci95,p_auc\n",
+    );
+    let mut md = format!(
+        "# {}: summary\n\nFinal return: mean of each seed's last {FINAL_EPISODES} training episodes. AUC: mean return over the episodes that every run of the environment reached (1..E), i.e. the area under the learning curve divided by E. Gains are against `{}`, with 95% Welch intervals and two-sided Welch t-test p-values. ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | final return | AUC (episodes 1..E) | gain final [95% CI] | p | gain AUC [95% CI] | p |\n|---|---|---|---|---|---|---|---|---|\n",
+        manifest.name, opts.baseline
+    );
+    let mut windows = Vec::new();
+    for (env, groups) in &envs {
+        let horizon = groups
+            .values()
+            .map(Group::common_episodes)
+            .min()
+            .unwrap_or(0);
+        let window = opts.window.unwrap_or_else(|| auto_window(horizon)).max(1);
+        windows.push(format!("{env}: {window}"));
+        // Figure 1.
+        let mut bands = Vec::new();
+        let mut markers = Vec::new();
+        for (label, g) in groups {
+            let smoothed = g.smoothed(window);
+            let (mean, half): (Vec<f64>, Vec<f64>) = (0..g.common_episodes())
+                .map(|e| mean_ci95(&smoothed.iter().map(|s| s[e]).collect::<Vec<_>>()))
+                .unzip();
+            for (e, (m, h)) in mean.iter().zip(&half).enumerate() {
+                writeln!(
+                    curves_csv,
+                    "1,{env},{label},{},{m},{h},{}",
+                    e + 1,
+                    g.seeds.len()
+                )?;
+            }
+            bands.push(Band {
+                label: label.clone(),
+                color: g.color,
+                x0: 1.0,
+                mean,
+                half_width: half,
+                seeds: g.seeds.len(),
+            });
+            markers.extend(g.switches.iter().map(|&s| (s, g.color)));
+        }
+        fig1.push(Panel {
+            title: format!("{env} (moving mean over {window} episodes)"),
+            x_desc: "episode".into(),
+            y_desc: "episode return".into(),
+            bands,
+            markers: markers.clone(),
+            zero_line: false,
+        });
+        // Figure 2 and the summary, against the baseline.
+        let base = groups.get(&opts.baseline);
+        let mut gains = Vec::new();
+        let (base_final, base_auc) = base.map(|b| final_and_auc(b, horizon)).unwrap_or_default();
+        for (label, g) in groups {
+            let (fin, auc) = final_and_auc(g, horizon);
+            let (fm, fh) = mean_ci95(&fin);
+            let (am, ah) = mean_ci95(&auc);
+            let vs = |mine: &[f64], theirs: &[f64]| {
+                (base.is_some() && label != &opts.baseline).then(|| welch(mine, theirs))
+            };
+            let (gf, ga) = (vs(&fin, &base_final), vs(&auc, &base_auc));
+            let cell = |w: Option<crate::stats::Welch>| match w {
+                Some(w) => (
+                    format!(
+                        "{:+.1} [{:+.1}, {:+.1}]",
+                        w.diff,
+                        w.diff - w.half_width,
+                        w.diff + w.half_width
+                    ),
+                    format!("{:.3}", w.p_value),
+                ),
+                None => ("".into(), "".into()),
+            };
+            let ((gfs, pfs), (gas, pas)) = (cell(gf), cell(ga));
+            writeln!(
+                md,
+                "| {env} | {label} | {} | {} | {} | {gfs} | {pfs} | {gas} | {pas} |",
+                g.seeds.len(),
+                fmt_ci(fm, fh),
+                fmt_ci(am, ah)
+            )?;
+            let num = |w: Option<crate::stats::Welch>, f: fn(&crate::stats::Welch) -> f64| {
+                w.map(|w| f(&w).to_string()).unwrap_or_default()
+            };
+            writeln!(
+                csv,
+                "{env},{label},{},{horizon},{fm},{fh},{am},{ah},{},{},{},{},{},{}",
+                g.seeds.len(),
+                num(gf, |w| w.diff),
+                num(gf, |w| w.half_width),
+                num(gf, |w| w.p_value),
+                num(ga, |w| w.diff),
+                num(ga, |w| w.half_width),
+                num(ga, |w| w.p_value),
+            )?;
+            // The gain curve.
+            if let (Some(b), true) = (base, label != &opts.baseline) {
+                let (mine, theirs) = (g.smoothed(window), b.smoothed(window));
+                let episodes = g.common_episodes().min(b.common_episodes());
+                let (mean, half): (Vec<f64>, Vec<f64>) = (0..episodes)
+                    .map(|e| {
+                        let w = welch(
+                            &mine.iter().map(|s| s[e]).collect::<Vec<_>>(),
+                            &theirs.iter().map(|s| s[e]).collect::<Vec<_>>(),
+                        );
+                        (w.diff, w.half_width)
+                    })
+                    .unzip();
+                for (e, (m, h)) in mean.iter().zip(&half).enumerate() {
+                    writeln!(
+                        curves_csv,
+                        "2,{env},{label},{},{m},{h},{}",
+                        e + 1,
+                        g.seeds.len()
+                    )?;
+                }
+                gains.push(Band {
+                    label: format!("{label} - {}", opts.baseline),
+                    color: g.color,
+                    x0: 1.0,
+                    mean,
+                    half_width: half,
+                    seeds: g.seeds.len(),
+                });
+            }
+        }
+        if !gains.is_empty() {
+            fig2.push(Panel {
+                title: format!(
+                    "{env}: gain over {} (moving mean over {window} episodes)",
+                    opts.baseline
+                ),
+                x_desc: "episode".into(),
+                y_desc: format!("return - {} return", opts.baseline),
+                bands: gains,
+                markers,
+                zero_line: true,
+            });
+        }
+    }
+    let windows = windows.join(", ");
+    let mut files = Vec::new();
+    let stem1 = opts.out.join("figure1");
+    figure(
+        &stem1,
+        &format!("{}: mean return over seeds", manifest.name),
+        &format!(
+            "Shaded: 95% Student-t interval of the mean across seeds. Each run is smoothed by a moving mean over the last W episodes (W = {windows}). Dashed: advisor switch."
+        ),
+        &fig1,
+    )?;
+    files.extend([stem1.with_extension("png"), stem1.with_extension("svg")]);
+    if !fig2.is_empty() {
+        let stem2 = opts.out.join("figure2");
+        figure(
+            &stem2,
+            &format!("{}: gain over {}", manifest.name, opts.baseline),
+            &format!(
+                "Mean return minus the baseline's; shaded: 95% Welch interval of the difference. Moving mean over W episodes (W = {windows}). Dashed: advisor switch."
+            ),
+            &fig2,
+        )?;
+        files.extend([stem2.with_extension("png"), stem2.with_extension("svg")]);
+    }
+    for (name, text) in [
+        ("summary.md", &md),
+        ("summary.csv", &csv),
+        ("curves.csv", &curves_csv),
+    ] {
+        let path = opts.out.join(name);
+        selftransfer_policy::io::write_atomic(&path, text.as_bytes())?;
+        files.push(path);
+    }
+    Ok(Written {
+        files,
+        summary_markdown: md,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn group(seeds: &[&[f64]]) -> Group {
+        Group {
+            color: 0,
+            switches: vec![],
+            seeds: seeds
+                .iter()
+                .map(|r| SeedRun {
+                    returns: r.to_vec(),
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn final_return_and_auc_by_hand() {
+        // 12 episodes: the final return is the mean of episodes 3..=12; AUC over 4 episodes.
+        let a: Vec<f64> = (1..=12).map(f64::from).collect();
+        let g = group(&[&a, &[2.0; 12]]);
+        let (fin, auc) = final_and_auc(&g, 4);
+        assert_eq!(fin, [7.5, 2.0]);
+        assert_eq!(auc, [2.5, 2.0]);
+        assert_eq!(g.common_episodes(), 12);
+        assert_eq!(auto_window(12), 1);
+        assert_eq!(auto_window(400), 20);
+        assert_eq!(auto_window(100_000), 50);
+    }
+}
