@@ -135,18 +135,32 @@ pub async fn serve(
     listener: tokio::net::TcpListener,
     metrics: Arc<Metrics>,
 ) -> std::io::Result<()> {
+    serve_text(listener, move || {
+        let metrics = metrics.clone();
+        async move { metrics.encode() }
+    })
+    .await
+}
+
+/// Serves `GET /metrics` with the OpenMetrics text that `render` produces at each scrape (the
+/// learner and the actors render theirs from their current counters).
+pub async fn serve_text<F, Fut>(listener: tokio::net::TcpListener, render: F) -> std::io::Result<()>
+where
+    F: Fn() -> Fut + Clone + Send + Sync + 'static,
+    Fut: std::future::Future<Output = String> + Send + 'static,
+{
     use axum::routing::get;
     let app = axum::Router::new().route(
         "/metrics",
         get(move || {
-            let metrics = metrics.clone();
+            let render = render.clone();
             async move {
                 (
                     [(
                         axum::http::header::CONTENT_TYPE,
                         "application/openmetrics-text; version=1.0.0; charset=utf-8",
                     )],
-                    metrics.encode(),
+                    render().await,
                 )
             }
         }),

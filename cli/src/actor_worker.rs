@@ -21,6 +21,8 @@ use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
 use tonic::transport::Channel;
 
+use crate::service_metrics::ActorMetrics;
+
 #[derive(Args)]
 pub struct ActorArgs {
     /// The learner service.
@@ -35,6 +37,10 @@ pub struct ActorArgs {
     /// A name for the learner's logs.
     #[arg(long, default_value = "actor")]
     name: String,
+    /// Where to serve Prometheus metrics on /metrics (steps, advised and fallback steps,
+    /// advisor latency, ...).
+    #[arg(long)]
+    metrics_listen: Option<std::net::SocketAddr>,
 }
 
 /// The newest weights received from the learner.
@@ -51,9 +57,17 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
+    let metrics = Arc::new(ActorMetrics::default());
+    if let Some(addr) = args.metrics_listen {
+        let m = metrics.clone();
+        crate::service_metrics::spawn(&runtime, addr, move || {
+            let m = m.clone();
+            async move { m.encode() }
+        })?;
+    }
     let mut backoff = Duration::from_millis(100);
     loop {
-        match run_session(&runtime, &args) {
+        match run_session(&runtime, &args, &metrics) {
             Ok(()) => return Ok(()), // the run is done
             Err(e) => {
                 tracing::warn!("actor session ended: {e:#}; reconnecting in {backoff:?}");
@@ -66,7 +80,11 @@ pub fn actor(args: ActorArgs) -> Result<()> {
 
 /// One registration: runs until the learner says the run is done (Ok) or the learner is lost
 /// (Err: the caller registers again, as a new run id).
-fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()> {
+fn run_session(
+    runtime: &tokio::runtime::Runtime,
+    args: &ActorArgs,
+    metrics: &ActorMetrics,
+) -> Result<()> {
     // Lazy channels spawn their connection tasks on the ambient runtime.
     let _context = runtime.enter();
     let channel: Channel =
@@ -81,6 +99,7 @@ fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()
         }))?
         .into_inner();
     tracing::info!(run_id = %reg.run_id, method = %reg.method, "registered");
+    metrics.sessions.inc();
     let env_name = reg
         .env
         .as_ref()
@@ -156,6 +175,7 @@ fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()
         {
             let (actor, _) = GaussianActor::load_snapshot_bytes(&w.snapshot, tch::Device::Cpu)
                 .context("the learner's weights")?;
+            metrics.policy_version.set(w.version as i64);
             policy = Some((w.version, actor));
         }
         // Choose the K actions.
@@ -177,7 +197,12 @@ fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()
                 seed: Some(rand::Rng::random(&mut rng)),
                 request_id: batch.sequence,
             };
-            match runtime.block_on(client.intersect(request)) {
+            let asked = std::time::Instant::now();
+            let answer = runtime.block_on(client.intersect(request));
+            metrics
+                .advisor_latency_seconds
+                .observe(asked.elapsed().as_secs_f64());
+            match answer {
                 Ok(reply) if reply.actions.len() == k * act_dim => {
                     for (i, r) in rollouts.iter_mut().enumerate() {
                         r.action_mut()
@@ -198,6 +223,7 @@ fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()
             }
             if !advised_ok {
                 batch.b.fallback_steps += k as u64;
+                metrics.fallback_steps.inc_by(k as u64);
                 for (i, r) in rollouts.iter_mut().enumerate() {
                     let d = i * act_dim..(i + 1) * act_dim;
                     sample_squashed(&mean[d.clone()], &log_std[d], &mut rng, r.action_mut());
@@ -219,6 +245,10 @@ fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()
             }
         }
         // Step them and record.
+        metrics.steps.inc_by(k as u64);
+        metrics
+            .advised_steps
+            .inc_by(advised_now.iter().filter(|&&a| a).count() as u64);
         let b = &mut batch.b;
         b.policy_version = policy.as_ref().map_or(0, |(v, _)| *v);
         for (i, r) in rollouts.iter_mut().enumerate() {
@@ -236,6 +266,7 @@ fn run_session(runtime: &tokio::runtime::Runtime, args: &ActorArgs) -> Result<()
         if batch.b.rewards.len() >= reg.batch_transitions as usize {
             match send(runtime, &mut learner, &mut batch) {
                 Ok(ack) => {
+                    metrics.batches_sent.inc();
                     phase = pb::ActPhase::try_from(ack.phase).unwrap_or(phase);
                 }
                 Err(e) => break Err(e),

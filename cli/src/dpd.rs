@@ -219,4 +219,77 @@ mod tests {
         assert_eq!((a.steps, b.steps), (51, 50));
         assert_ne!(a.seed, b.seed);
     }
+
+    #[test]
+    fn each_learner_keeps_only_its_own_transitions() {
+        let dir = tempfile::tempdir().unwrap();
+        let args = <crate::config::TrainArgs as clap::FromArgMatches>::from_arg_matches(
+            &<crate::config::TrainArgs as clap::Args>::augment_args(clap::Command::new("t"))
+                .get_matches_from([
+                    "t",
+                    "--env",
+                    "pendulum",
+                    "--method",
+                    "dpd",
+                    "--steps",
+                    "400",
+                    "--hidden",
+                    "16,16",
+                    "--dpd-batch-size",
+                    "32",
+                    "--threads",
+                    "1",
+                ]),
+        )
+        .unwrap();
+        let cfg = TrainConfig::resolve(&args).unwrap();
+        let opts = RunOptions {
+            out: dir.path().to_owned(),
+            resume: false,
+            progress: false,
+        };
+        let summary = run(&cfg, &opts).unwrap();
+        assert_eq!(summary.env_steps, 400);
+        let rows = |k: u32| {
+            let c = learner_config(&cfg, k);
+            let spec = selftransfer_envs::make("pendulum").unwrap().spec().clone();
+            let scale = selftransfer_policy::ActionScale::new(
+                spec.action_space.low.clone(),
+                spec.action_space.high.clone(),
+            );
+            let mut l = selftransfer_learner::Learner::new(
+                c.sac.clone(),
+                3,
+                scale,
+                c.seed,
+                tch::Device::Cpu,
+            );
+            let ckpt = selftransfer_learner::checkpoint::latest(
+                &dir.path().join(format!("learner-{k}/checkpoints")),
+            )
+            .unwrap();
+            selftransfer_learner::checkpoint::load(&ckpt, &mut l).unwrap();
+            assert_eq!(l.counters.env_steps, 200);
+            (0..l.replay.len())
+                .map(|i| {
+                    l.replay
+                        .get(i)
+                        .obs
+                        .iter()
+                        .map(|x| x.to_bits())
+                        .collect::<Vec<u32>>()
+                })
+                .collect::<std::collections::HashSet<_>>()
+        };
+        let (a, b) = (rows(0), rows(1));
+        assert_eq!(
+            (a.len(), b.len()),
+            (200, 200),
+            "200 distinct own states each"
+        );
+        assert!(
+            a.is_disjoint(&b),
+            "no transition of one learner in the other's replay"
+        );
+    }
 }

@@ -546,10 +546,19 @@ pub fn run(spec_path: &Path, opts: &ExperimentOptions) -> Result<ExperimentSumma
                 command.extend(["--out".into(), dir.display().to_string()]);
             }
             command.push("--json".into());
-            let log = std::fs::OpenOptions::new()
+            let mut log = std::fs::OpenOptions::new()
                 .create(true)
                 .append(true)
                 .open(dir.join("train.log"))?;
+            {
+                use std::io::Write as _;
+                writeln!(
+                    log,
+                    "# selftransfer experiment, at unix time {}, runs: {}",
+                    unix_now(),
+                    command.join(" ")
+                )?;
+            }
             let stdout = std::fs::File::create(dir.join("summary.json.partial"))?;
             let child = Command::new(&command[0])
                 .args(&command[1..])

@@ -22,9 +22,73 @@ use crate::stats::{mean_ci95, welch};
 /// Episodes averaged for a run's final return.
 pub const FINAL_EPISODES: usize = 10;
 
-/// One seed's episode returns.
+/// One seed's episode returns, in the order they happened, and which learner ran each (all 0
+/// except for Dual Policy Distillation's two learners).
 struct SeedRun {
     returns: Vec<f64>,
+    learners: Vec<u32>,
+}
+
+impl SeedRun {
+    fn two_learners(&self) -> bool {
+        self.learners.iter().any(|&l| l != 0)
+    }
+
+    /// Returns of learner k, in order, with their positions on the combined timeline.
+    fn of_learner(&self, k: u32) -> (Vec<usize>, Vec<f64>) {
+        self.learners
+            .iter()
+            .zip(&self.returns)
+            .enumerate()
+            .filter(|(_, (l, _))| **l == k)
+            .map(|(i, (_, r))| (i, *r))
+            .unzip()
+    }
+
+    /// Per episode, the moving mean over `window` episodes; for two learners, the better of
+    /// the two learners' own moving means at that point of the combined timeline (a learner
+    /// with no episode yet does not count).
+    fn smoothed(&self, window: usize) -> Vec<f64> {
+        if !self.two_learners() {
+            return moving_average(&self.returns, window);
+        }
+        let mut best = vec![f64::NEG_INFINITY; self.returns.len()];
+        for k in 0..2 {
+            let (at, returns) = self.of_learner(k);
+            let smooth = moving_average(&returns, window);
+            for (j, &i) in at.iter().enumerate() {
+                let until = at.get(j + 1).copied().unwrap_or(self.returns.len());
+                for b in &mut best[i..until] {
+                    *b = b.max(smooth[j]);
+                }
+            }
+        }
+        best
+    }
+
+    /// The run's final return (mean of its last episodes) and its mean return over the first
+    /// `horizon` episodes of the timeline; for two learners, those of the better learner.
+    fn final_and_auc(&self, horizon: usize) -> (f64, f64) {
+        let stats = |returns: &[f64], head: usize| {
+            let tail = &returns[returns.len().saturating_sub(FINAL_EPISODES)..];
+            let head = &returns[..head.min(returns.len()).max(1)];
+            (
+                tail.iter().sum::<f64>() / tail.len() as f64,
+                head.iter().sum::<f64>() / head.len() as f64,
+            )
+        };
+        if !self.two_learners() {
+            return stats(&self.returns, horizon);
+        }
+        let (mut fin, mut auc) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for k in 0..2 {
+            let (at, returns) = self.of_learner(k);
+            let (f, a) = stats(&returns, at.iter().filter(|&&i| i < horizon).count());
+            fin = fin.max(f);
+            auc = auc.max(a);
+        }
+        (fin, auc)
+    }
 }
 
 /// One method (variant) on one environment.
@@ -47,10 +111,7 @@ impl Group {
 
     /// Per episode, each seed's smoothed return.
     fn smoothed(&self, window: usize) -> Vec<Vec<f64>> {
-        self.seeds
-            .iter()
-            .map(|s| moving_average(&s.returns, window))
-            .collect()
+        self.seeds.iter().map(|s| s.smoothed(window)).collect()
     }
 }
 
@@ -67,7 +128,10 @@ pub struct Written {
     pub summary_markdown: String,
 }
 
-fn load(dir: &Path) -> Result<(Manifest, BTreeMap<String, BTreeMap<String, Group>>)> {
+/// Per environment, per method label, the runs' curves.
+type Groups = BTreeMap<String, BTreeMap<String, Group>>;
+
+fn load(dir: &Path) -> Result<(Manifest, Groups)> {
     let manifest = Manifest::load(dir)?;
     let mut labels: Vec<&str> = Vec::new();
     for r in &manifest.runs {
@@ -75,7 +139,7 @@ fn load(dir: &Path) -> Result<(Manifest, BTreeMap<String, BTreeMap<String, Group
             labels.push(&r.run.label);
         }
     }
-    let mut envs: BTreeMap<String, BTreeMap<String, Group>> = BTreeMap::new();
+    let mut envs: Groups = BTreeMap::new();
     for r in &manifest.runs {
         let metrics = dir.join(&r.run.id).join("metrics.csv");
         if !metrics.is_file() {
@@ -110,6 +174,7 @@ fn load(dir: &Path) -> Result<(Manifest, BTreeMap<String, BTreeMap<String, Group
         }
         group.seeds.push(SeedRun {
             returns: rows.iter().map(|r| r.episode_return).collect(),
+            learners: rows.iter().map(|r| r.learner).collect(),
         });
     }
     if envs.is_empty() {
@@ -125,17 +190,7 @@ fn auto_window(episodes: usize) -> usize {
 /// Per-seed values for the summary: the mean of the last episodes, and the mean over
 /// episodes 1..=horizon (the area under the curve divided by its width).
 fn final_and_auc(g: &Group, horizon: usize) -> (Vec<f64>, Vec<f64>) {
-    g.seeds
-        .iter()
-        .map(|s| {
-            let tail = &s.returns[s.returns.len().saturating_sub(FINAL_EPISODES)..];
-            let head = &s.returns[..horizon.min(s.returns.len())];
-            (
-                tail.iter().sum::<f64>() / tail.len() as f64,
-                head.iter().sum::<f64>() / head.len() as f64,
-            )
-        })
-        .unzip()
+    g.seeds.iter().map(|s| s.final_and_auc(horizon)).unzip()
 }
 
 fn fmt_ci(m: f64, h: f64) -> String {
@@ -157,7 +212,7 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
         "env,method,seeds,episodes_common,final_return,final_ci95,auc,auc_ci95,gain_final,gain_final_ci95,p_final,gain_auc,gain_auc_ci95,p_auc\n",
     );
     let mut md = format!(
-        "# {}: summary\n\nFinal return: mean of each seed's last {FINAL_EPISODES} training episodes. AUC: mean return over the episodes that every run of the environment reached (1..E), i.e. the area under the learning curve divided by E. Gains are against `{}`, with 95% Welch intervals and two-sided Welch t-test p-values. ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | final return | AUC (episodes 1..E) | gain final [95% CI] | p | gain AUC [95% CI] | p |\n|---|---|---|---|---|---|---|---|---|\n",
+        "# {}: summary\n\nFinal return: mean of each seed's last {FINAL_EPISODES} training episodes. AUC: mean return over the episodes that every run of the environment reached (1..E), i.e. the area under the learning curve divided by E. For Dual Policy Distillation (two learners) every number is the better learner's, as in the DPD paper, and the timeline counts both learners' episodes. Gains are against `{}`, with 95% Welch intervals and two-sided Welch t-test p-values. ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | final return | AUC (episodes 1..E) | gain final [95% CI] | p | gain AUC [95% CI] | p |\n|---|---|---|---|---|---|---|---|---|\n",
         manifest.name, opts.baseline
     );
     let mut windows = Vec::new();
@@ -301,7 +356,7 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
         &stem1,
         &format!("{}: mean return over seeds", manifest.name),
         &format!(
-            "Shaded: 95% Student-t interval of the mean across seeds. Each run is smoothed by a moving mean over the last W episodes (W = {windows}). Dashed: advisor switch."
+            "Shaded: 95% Student-t interval of the mean across seeds. Each run is smoothed by a moving mean over the last W episodes (W = {windows}; dpd: the better learner's). Dashed: advisor switch."
         ),
         &fig1,
     )?;
@@ -345,6 +400,7 @@ mod tests {
                 .iter()
                 .map(|r| SeedRun {
                     returns: r.to_vec(),
+                    learners: vec![0; r.len()],
                 })
                 .collect(),
         }
@@ -362,5 +418,23 @@ mod tests {
         assert_eq!(auto_window(12), 1);
         assert_eq!(auto_window(400), 20);
         assert_eq!(auto_window(100_000), 50);
+    }
+
+    #[test]
+    fn two_learners_report_the_better_one() {
+        // Timeline: learner 0 returns 1, 3 at positions 0, 2; learner 1 returns 10, 0, 0 at
+        // positions 1, 3, 4. Window 1: best so far per position = 1, 10, 10 (learner 1's 10
+        // is still its latest), 3 (learner 1 now at 0, learner 0 at 3), 3.
+        let run = SeedRun {
+            returns: vec![1.0, 10.0, 3.0, 0.0, 0.0],
+            learners: vec![0, 1, 0, 1, 1],
+        };
+        assert_eq!(run.smoothed(1), [1.0, 10.0, 10.0, 3.0, 3.0]);
+        // Window 2 for learner 1: 10, 5, 0.
+        assert_eq!(run.smoothed(2), [1.0, 10.0, 10.0, 5.0, 2.0]);
+        // Final: learner 0's mean 2, learner 1's 10/3; AUC over 2 timeline episodes:
+        // learner 0 has [1] -> 1, learner 1 has [10] -> 10.
+        let (fin, auc) = run.final_and_auc(2);
+        assert!((fin - 10.0 / 3.0).abs() < 1e-12 && auc == 10.0);
     }
 }

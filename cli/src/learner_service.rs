@@ -57,6 +57,9 @@ pub struct LearnerArgs {
     /// An actor silent this long is dead: its unfinished episodes are dropped.
     #[arg(long, default_value_t = 10.0)]
     actor_timeout_s: f64,
+    /// Where to serve Prometheus metrics on /metrics (the `Status` counters).
+    #[arg(long)]
+    metrics_listen: Option<SocketAddr>,
 }
 
 enum Command {
@@ -618,6 +621,26 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             commands: commands_tx,
             weights: weights_rx,
         };
+        if let Some(addr) = args.metrics_listen {
+            let listener = selftransfer_advisor::metrics::bind(addr)
+                .await
+                .with_context(|| format!("binding {addr}"))?;
+            let server = service.clone();
+            let render = move || {
+                let server = server.clone();
+                async move {
+                    match server.ask(|reply| Command::Status { reply }).await {
+                        Ok(s) => crate::service_metrics::learner_text(&s),
+                        Err(e) => format!("# the learner did not answer: {}\n# EOF\n", e.message()),
+                    }
+                }
+            };
+            tokio::spawn(async move {
+                if let Err(e) = selftransfer_advisor::metrics::serve_text(listener, render).await {
+                    tracing::warn!("metrics endpoint stopped: {e}");
+                }
+            });
+        }
         tonic::transport::Server::builder()
             .add_service(health)
             .add_service(

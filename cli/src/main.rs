@@ -12,8 +12,10 @@ mod figures;
 mod learner_service;
 mod metrics;
 mod plot;
+mod probe;
 mod render;
 mod serve;
+mod service_metrics;
 mod stats;
 mod tensorboard;
 mod train;
@@ -139,6 +141,11 @@ enum Command {
     /// A rollout worker: steps environments for a learner service, advised by an advisor
     /// service.
     Actor(actor_worker::ActorArgs),
+    /// Ask a service's gRPC health endpoint whether it serves (exit status 0 only if so).
+    Health(probe::HealthArgs),
+    /// Print a learner service's counters (steps, episodes, advisor version, actors, ...) as
+    /// JSON.
+    Status(probe::StatusArgs),
     /// Send one intersection query to an advisor service and print the answer as JSON.
     Advise(advise::AdviseArgs),
     /// Draw episodes from the side into an animated GIF (environments with a scene).
@@ -501,6 +508,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Advisor(args) => serve::advisor(args)?,
         Command::Advise(args) => advise::advise(args)?,
+        Command::Health(args) => probe::health(args)?,
+        Command::Status(args) => probe::status(args)?,
         Command::Learner(args) => learner_service::learner(args)?,
         Command::Actor(args) => actor_worker::actor(args)?,
         Command::Bench { command } => match command {

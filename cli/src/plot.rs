@@ -224,6 +224,8 @@ where
             .configure_mesh()
             .x_desc(panel.x_desc.as_str())
             .y_desc(panel.y_desc.as_str())
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .label_style(("sans-serif", 13))
             .draw()
             .map_err(e)?;

@@ -17,7 +17,7 @@ pub fn mean_var(xs: &[f64]) -> (f64, f64) {
 /// The two-sided 95% critical value of Student's t with `df` (possibly fractional) degrees of
 /// freedom.
 pub fn t95(df: f64) -> f64 {
-    if !(df > 0.0) {
+    if df.is_nan() || df <= 0.0 {
         return f64::NAN;
     }
     StudentsT::new(0.0, 1.0, df)

@@ -110,6 +110,21 @@ impl Drop for Service {
     }
 }
 
+/// `GET path` over plain HTTP/1.1 (for /metrics endpoints); the whole response, headers
+/// included.
+pub fn http_get(addr: &str, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut http = std::net::TcpStream::connect(addr).expect("connecting for HTTP");
+    write!(
+        http,
+        "GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut text = String::new();
+    http.read_to_string(&mut text).unwrap();
+    text
+}
+
 /// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing running.
 pub struct KillOnDrop(pub Child);
 

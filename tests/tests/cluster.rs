@@ -76,6 +76,16 @@ fn learner(port: u16, advisor_port: u16, token: &Path, out: &Path, extra: &[&str
 }
 
 fn actor(learner_port: u16, advisor_port: u16, envs: &str, name: &str) -> KillOnDrop {
+    actor_with(learner_port, advisor_port, envs, name, &[])
+}
+
+fn actor_with(
+    learner_port: u16,
+    advisor_port: u16,
+    envs: &str,
+    name: &str,
+    extra: &[&str],
+) -> KillOnDrop {
     let child = std::process::Command::new(selftransfer_e2e::binary())
         .args([
             "actor",
@@ -88,6 +98,7 @@ fn actor(learner_port: u16, advisor_port: u16, envs: &str, name: &str) -> KillOn
             "--name",
             name,
         ])
+        .args(extra)
         .env("RUST_LOG", "error")
         .stdout(std::process::Stdio::null())
         .spawn()
@@ -145,14 +156,53 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     std::fs::write(&token, "cluster-token").unwrap();
     let out = dir.path().join("run");
     let (advisor_port, learner_port) = (free_port(), free_port());
+    let (learner_metrics, actor_metrics) = (
+        format!("127.0.0.1:{}", free_port()),
+        format!("127.0.0.1:{}", free_port()),
+    );
     let mut advisor_service = advisor(advisor_port, &token);
-    let mut learner_service = learner(learner_port, advisor_port, &token, &out, &[]);
-    let mut a1 = actor(learner_port, advisor_port, "2", "a1");
+    let mut learner_service = learner(
+        learner_port,
+        advisor_port,
+        &token,
+        &out,
+        &["--metrics-listen", &learner_metrics],
+    );
+    let mut a1 = actor_with(
+        learner_port,
+        advisor_port,
+        "2",
+        "a1",
+        &["--metrics-listen", &actor_metrics],
+    );
     let mut a2 = actor(learner_port, advisor_port, "1", "a2");
 
     // Self-Transfer: after 4 episodes the advisor service serves the frozen actor.
     let s = wait_for(learner_port, "the switch", |s| s.advisor_version == 1).await;
     assert_eq!(s.live_actors, 2);
+
+    // Both the learner and the actor serve Prometheus metrics.
+    let text = selftransfer_e2e::http_get(&learner_metrics, "/metrics");
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    assert!(
+        text.contains("selftransfer_learner_advisor_version 1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("selftransfer_learner_live_actors 2"),
+        "{text}"
+    );
+    let text = selftransfer_e2e::http_get(&actor_metrics, "/metrics");
+    let steps: f64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("selftransfer_actor_steps_total "))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(steps > 0.0, "{text}");
+    assert!(
+        text.contains("selftransfer_actor_sessions_total 1"),
+        "{text}"
+    );
     let start = Instant::now();
     while advisor_version(advisor_port).await != Some(1) {
         assert!(
