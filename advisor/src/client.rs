@@ -70,23 +70,36 @@ pub struct AdvisorClient {
 }
 
 /// A gRPC endpoint for `host:port` (or a full URI) with the settings every client here uses:
-/// no Nagle delay, a 5 s connect timeout, HTTP/2 keep-alive.
+/// no Nagle delay, a 5 s connect timeout, HTTP/2 keep-alive, and TLS when the process set it
+/// up ([`crate::tls::set_client_tls`]).
 pub fn endpoint(addr: &str) -> Result<Endpoint, ClientError> {
+    let tls = crate::tls::client_tls();
     let uri = if addr.contains("://") {
         addr.to_owned()
+    } else if tls.is_some() {
+        format!("https://{addr}")
     } else {
         format!("http://{addr}")
     };
-    Endpoint::from_shared(uri)
+    let endpoint = Endpoint::from_shared(uri)
         .map_err(|source| ClientError::Address {
             addr: addr.to_owned(),
             source,
-        })
-        .map(|e| {
-            e.tcp_nodelay(true)
-                .connect_timeout(Duration::from_secs(5))
-                .http2_keep_alive_interval(Duration::from_secs(30))
-        })
+        })?
+        .tcp_nodelay(true)
+        .connect_timeout(Duration::from_secs(5))
+        .http2_keep_alive_interval(Duration::from_secs(30));
+    match tls {
+        Some(config) => {
+            endpoint
+                .tls_config(config.clone())
+                .map_err(|source| ClientError::Address {
+                    addr: addr.to_owned(),
+                    source,
+                })
+        }
+        None => Ok(endpoint),
+    }
 }
 
 impl AdvisorClient {

@@ -8,6 +8,7 @@ pub mod engine;
 pub mod metrics;
 pub mod server;
 pub mod service;
+pub mod tls;
 pub mod validate;
 
 pub use client::{AdvisorClient, ClientError};

@@ -34,6 +34,8 @@ pub struct ServerConfig {
     pub device: Device,
     /// Where to serve `/metrics`; `None`: no metrics endpoint.
     pub metrics_addr: Option<SocketAddr>,
+    /// Serve gRPC over TLS with this certificate and key.
+    pub tls: Option<crate::tls::ServerTls>,
 }
 
 impl ServerConfig {
@@ -48,6 +50,7 @@ impl ServerConfig {
             admin_token: None,
             device: Device::Cpu,
             metrics_addr: None,
+            tls: None,
         }
     }
 }
@@ -127,7 +130,13 @@ pub async fn serve(
     let advisor = AdvisorServiceServer::new(service)
         .max_decoding_message_size(max)
         .max_encoding_message_size(max);
-    tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = &config.tls {
+        builder = builder
+            .tls_config(tls.config()?)
+            .context("setting up TLS")?;
+    }
+    builder
         .add_service(health)
         .add_service(reflection)
         .add_service(advisor)

@@ -544,7 +544,7 @@ async fn advisor_pusher(
     }
 }
 
-pub fn learner(args: LearnerArgs) -> Result<()> {
+pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerTls>) -> Result<()> {
     let cfg = if args.resume {
         TrainConfig::load(&args.out.join("config.toml"))?
     } else {
@@ -611,7 +611,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         let addr = listener.local_addr()?;
         println!(
             "{}",
-            serde_json::json!({"event": "listening", "service": "learner", "addr": addr.to_string(), "out": args.out})
+            serde_json::json!({"event": "listening", "service": "learner", "addr": addr.to_string(), "out": args.out, "tls": tls.is_some()})
         );
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -641,7 +641,13 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
                 }
             });
         }
-        tonic::transport::Server::builder()
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = &tls {
+            builder = builder
+                .tls_config(tls.config()?)
+                .context("setting up TLS")?;
+        }
+        builder
             .add_service(health)
             .add_service(
                 pb::learner_service_server::LearnerServiceServer::new(service)

@@ -38,6 +38,41 @@ use crate::config::{TrainArgs, TrainConfig};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    tls: TlsArgs,
+}
+
+/// TLS on every gRPC endpoint (PEM files; each flag also reads an environment variable).
+#[derive(clap::Args)]
+struct TlsArgs {
+    /// Servers (advisor, learner): serve TLS with this certificate chain ...
+    #[arg(
+        long,
+        global = true,
+        env = "SELFTRANSFER_TLS_CERT",
+        help_heading = "TLS"
+    )]
+    tls_cert: Option<PathBuf>,
+    /// ... and this private key.
+    #[arg(
+        long,
+        global = true,
+        env = "SELFTRANSFER_TLS_KEY",
+        help_heading = "TLS"
+    )]
+    tls_key: Option<PathBuf>,
+    /// Clients (actor, learner to advisor, advise, health, status, bench advisor --addr):
+    /// connect with TLS, trusting this CA certificate.
+    #[arg(long, global = true, env = "SELFTRANSFER_TLS_CA", help_heading = "TLS")]
+    tls_ca: Option<PathBuf>,
+    /// The name to verify in the servers' certificates (default: the host dialled).
+    #[arg(
+        long,
+        global = true,
+        env = "SELFTRANSFER_TLS_DOMAIN",
+        help_heading = "TLS"
+    )]
+    tls_domain: Option<String>,
 }
 
 // `Train` carries every training flag; the enum is built once per process, so its size is moot.
@@ -308,6 +343,19 @@ fn main() {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if let Some(ca) = cli.tls.tls_ca.clone() {
+        selftransfer_advisor::tls::set_client_tls(&selftransfer_advisor::tls::ClientTls {
+            ca,
+            domain: cli.tls.tls_domain.clone(),
+        })?;
+    }
+    let server_tls = selftransfer_advisor::tls::ServerTls::from_flags(
+        cli.tls.tls_cert.clone(),
+        cli.tls.tls_key.clone(),
+    )?;
+    if let Some(tls) = &server_tls {
+        tls.config()?; // a bad file fails here, before anything starts
+    }
     match cli.command {
         Command::Train {
             args,
@@ -506,11 +554,11 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("failed runs: {}", summary.failed.join(", "));
             }
         }
-        Command::Advisor(args) => serve::advisor(args)?,
+        Command::Advisor(args) => serve::advisor(args, server_tls)?,
         Command::Advise(args) => advise::advise(args)?,
         Command::Health(args) => probe::health(args)?,
         Command::Status(args) => probe::status(args)?,
-        Command::Learner(args) => learner_service::learner(args)?,
+        Command::Learner(args) => learner_service::learner(args, server_tls)?,
         Command::Actor(args) => actor_worker::actor(args)?,
         Command::Bench { command } => match command {
             BenchCommand::Advisor {

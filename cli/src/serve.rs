@@ -103,14 +103,16 @@ impl AdvisorArgs {
             admin_token: admin_token(self.admin_token_file.as_ref())?,
             device: parse_device(&self.device).map_err(anyhow::Error::msg)?,
             metrics_addr: self.metrics_listen,
+            tls: None,
         })
     }
 }
 
-pub fn advisor(args: AdvisorArgs) -> Result<()> {
+pub fn advisor(args: AdvisorArgs, tls: Option<selftransfer_advisor::tls::ServerTls>) -> Result<()> {
     // The engine's forward passes are small; intersections use their own threads.
     tch::set_num_threads(1);
-    let config = args.config()?;
+    let mut config = args.config()?;
+    config.tls = tls;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -122,7 +124,7 @@ pub fn advisor(args: AdvisorArgs) -> Result<()> {
         // One JSON line on stdout says where we serve (tests and scripts read it).
         println!(
             "{}",
-            serde_json::json!({"event": "listening", "service": "advisor", "addr": addr.to_string(), "env": config.env})
+            serde_json::json!({"event": "listening", "service": "advisor", "addr": addr.to_string(), "env": config.env, "tls": config.tls.is_some()})
         );
         tracing::info!(%addr, env = %config.env, "advisor serving");
         selftransfer_advisor::serve(config, listener, shutdown_signal()).await
