@@ -120,6 +120,8 @@ pub struct PlotOptions {
     /// Moving-mean window (episodes); `None`: per environment, a twentieth of its episodes.
     pub window: Option<usize>,
     pub baseline: String,
+    /// Also plot runs that have not finished (by default only finished ones count).
+    pub include_unfinished: bool,
 }
 
 /// What `plot` wrote.
@@ -131,7 +133,7 @@ pub struct Written {
 /// Per environment, per method label, the runs' curves.
 type Groups = BTreeMap<String, BTreeMap<String, Group>>;
 
-fn load(dir: &Path) -> Result<(Manifest, Groups)> {
+fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
     let manifest = Manifest::load(dir)?;
     let mut labels: Vec<&str> = Vec::new();
     for r in &manifest.runs {
@@ -142,7 +144,8 @@ fn load(dir: &Path) -> Result<(Manifest, Groups)> {
     let mut envs: Groups = BTreeMap::new();
     for r in &manifest.runs {
         let metrics = dir.join(&r.run.id).join("metrics.csv");
-        if !metrics.is_file() {
+        let finished = dir.join(&r.run.id).join("summary.json").is_file();
+        if !metrics.is_file() || !(finished || include_unfinished) {
             continue;
         }
         let rows: Vec<EpisodeRow> = read_rows(&metrics)?;
@@ -178,7 +181,10 @@ fn load(dir: &Path) -> Result<(Manifest, Groups)> {
         });
     }
     if envs.is_empty() {
-        bail!("{} holds no run with finished episodes yet", dir.display());
+        bail!(
+            "{} holds no finished run yet (--include-unfinished plots the runs in progress)",
+            dir.display()
+        );
     }
     Ok((manifest, envs))
 }
@@ -202,7 +208,7 @@ fn fmt_ci(m: f64, h: f64) -> String {
 }
 
 pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
-    let (manifest, envs) = load(dir)?;
+    let (manifest, envs) = load(dir, opts.include_unfinished)?;
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let mut fig1 = Vec::new();

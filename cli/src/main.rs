@@ -145,6 +145,9 @@ enum Command {
         /// The method the gains are measured against (experiments).
         #[arg(long, default_value = "sac")]
         baseline: String,
+        /// Also plot an experiment's unfinished runs (by default only finished runs count).
+        #[arg(long)]
+        include_unfinished: bool,
         #[arg(long)]
         title: Option<String>,
     },
@@ -438,6 +441,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             window,
             baseline,
+            include_unfinished,
             title,
         } => {
             if let [dir] = runs.as_slice()
@@ -447,6 +451,7 @@ fn run(cli: Cli) -> Result<()> {
                     out: out.unwrap_or_else(|| dir.join("figures")),
                     window,
                     baseline,
+                    include_unfinished,
                 };
                 let written = figures::run(dir, &opts)?;
                 print!("{}", written.summary_markdown);

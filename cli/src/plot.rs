@@ -167,7 +167,31 @@ fn color(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-/// Panels stacked vertically under a title, with a caption line at the bottom.
+/// Characters per caption line (13 px DejaVu Sans in a 1000 px wide figure).
+const CAPTION_CHARS: usize = 140;
+
+/// Greedy word wrap at `width` characters.
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    let mut lines: Vec<String> = vec![String::new()];
+    for word in text.split_whitespace() {
+        let last = lines.last_mut().expect("one line");
+        if !last.is_empty() && last.len() + 1 + word.len() > width {
+            lines.push(word.to_owned());
+        } else {
+            if !last.is_empty() {
+                last.push(' ');
+            }
+            last.push_str(word);
+        }
+    }
+    lines
+}
+
+fn caption_height(caption: &str) -> i32 {
+    12 + 17 * wrap(caption, CAPTION_CHARS).len() as i32
+}
+
+/// Panels stacked vertically under a title, with a caption at the bottom.
 fn draw_panels<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
@@ -183,9 +207,16 @@ where
     let (head, rest) = root.split_vertically(36);
     head.draw_text(title, &("sans-serif", 22).into_text_style(&head), (12, 8))
         .map_err(e)?;
-    let (body, foot) = rest.split_vertically(height as i32 - 36 - 30);
-    foot.draw_text(caption, &("sans-serif", 13).into_text_style(&foot), (12, 6))
+    let lines = wrap(caption, CAPTION_CHARS);
+    let (body, foot) = rest.split_vertically(height as i32 - 36 - caption_height(caption));
+    for (i, line) in lines.iter().enumerate() {
+        foot.draw_text(
+            line,
+            &("sans-serif", 13).into_text_style(&foot),
+            (12, 6 + 17 * i as i32),
+        )
         .map_err(e)?;
+    }
     for (area, panel) in body.split_evenly((panels.len(), 1)).iter().zip(panels) {
         let points = || {
             panel.bands.iter().flat_map(|b| {
@@ -301,7 +332,10 @@ pub fn figure(stem: &Path, title: &str, caption: &str, panels: &[Panel]) -> Resu
     {
         return Err(anyhow!("nothing to plot"));
     }
-    let size = (1000, 36 + 30 + 420 * panels.len().max(1) as u32);
+    let size = (
+        1000,
+        36 + caption_height(caption) as u32 + 420 * panels.len().max(1) as u32,
+    );
     let name = stem
         .file_name()
         .ok_or_else(|| anyhow!("{} is not a file name", stem.display()))?
@@ -333,6 +367,13 @@ pub fn figure(stem: &Path, title: &str, caption: &str, panels: &[Panel]) -> Resu
 #[cfg(test)]
 mod figure_tests {
     use super::*;
+
+    #[test]
+    fn captions_wrap_at_word_boundaries() {
+        assert_eq!(wrap("aa bb cc", 5), ["aa bb", "cc"]);
+        assert_eq!(wrap("one", 2), ["one"]);
+        assert_eq!(wrap("", 10), [""]);
+    }
 
     #[test]
     fn writes_png_and_svg() {
