@@ -1,7 +1,7 @@
 # A local cluster: one advisor, one learner, a pool of rollout workers.
 #
 #   deploy/build-image                     # the selftransfer:latest image
-#   openssl rand -hex 16 > deploy/admin.token
+#   openssl rand -hex 16 > deploy/admin.token; openssl rand -hex 16 > deploy/actor.token
 #   docker-compose -f deploy/docker-compose.yml up -d --scale actor=3
 #   docker-compose -f deploy/docker-compose.yml exec learner selftransfer health --addr 127.0.0.1:50052
 #   docker-compose -f deploy/docker-compose.yml down      # `up` again resumes from the checkpoint
@@ -42,7 +42,8 @@ services:
         out=/data/runs/cluster;
         if [ -f $$out/config.toml ]; then set -- --resume; else set --; fi;
         exec selftransfer learner --listen 0.0.0.0:50052 --advisor-addr advisor:50051
-        --admin-token-file /run/secrets/admin_token --out $$out "$$@"
+        --admin-token-file /run/secrets/admin_token --actor-token-file /run/secrets/actor_token
+        --out $$out "$$@"
         --config /config/train.toml --env ${SELFTRANSFER_ENV:-hopper}
         --method ${SELFTRANSFER_METHOD:-st-pi} --steps ${SELFTRANSFER_STEPS:-100000}
         --advisor-episodes ${SELFTRANSFER_ADVISOR_EPISODES:-100}
@@ -50,7 +51,7 @@ services:
     volumes:
       - runs:/data/runs
       - ./config/train.toml:/config/train.toml:ro
-    secrets: [admin_token]
+    secrets: [admin_token, actor_token]
     depends_on:
       advisor:
         condition: service_healthy
@@ -67,6 +68,8 @@ services:
       - --learner=learner:50052
       - --advisor=advisor:50051
       - --envs=${SELFTRANSFER_ACTOR_ENVS:-2}
+      - --actor-token-file=/run/secrets/actor_token
+    secrets: [actor_token]
     depends_on:
       learner:
         condition: service_healthy
@@ -75,5 +78,9 @@ volumes:
   runs:
 
 secrets:
+  # LoadAdvisor on the advisor (the learner pushes each frozen advisor with it).
   admin_token:
     file: ./admin.token
+  # Register / SendTransitions / StreamWeights on the learner (the actors send it).
+  actor_token:
+    file: ./actor.token

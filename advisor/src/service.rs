@@ -162,17 +162,7 @@ impl Inner {
                  (start it with --admin-token-file)",
             ));
         };
-        let given = metadata
-            .get("authorization")
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        match given {
-            Some(token) if constant_time_eq(token.as_bytes(), expected.as_bytes()) => Ok(()),
-            Some(_) => Err(Status::unauthenticated("the admin token is wrong")),
-            None => Err(Status::unauthenticated(
-                "this is an admin call: send `authorization: Bearer <admin token>`",
-            )),
-        }
+        check_bearer(metadata, expected, "admin")
     }
 
     async fn load(&self, r: pb::LoadAdvisorRequest) -> Result<pb::LoadAdvisorResponse, Status> {
@@ -244,6 +234,24 @@ impl Inner {
 
 fn first_line(text: &str) -> String {
     text.lines().next().unwrap_or_default().to_owned()
+}
+
+/// Checks `authorization: Bearer <token>` against `expected` (in constant time); `what` names
+/// the token in the error ("admin", "actor").
+pub fn check_bearer(metadata: &MetadataMap, expected: &str, what: &str) -> Result<(), Status> {
+    let given = metadata
+        .get("authorization")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    match given {
+        Some(token) if constant_time_eq(token.as_bytes(), expected.as_bytes()) => Ok(()),
+        Some(_) => Err(Status::unauthenticated(format!(
+            "the {what} token is wrong"
+        ))),
+        None => Err(Status::unauthenticated(format!(
+            "this call needs `authorization: Bearer <{what} token>`"
+        ))),
+    }
 }
 
 /// Compares secrets in time that does not depend on where they differ.

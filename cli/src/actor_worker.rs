@@ -41,6 +41,21 @@ pub struct ActorArgs {
     /// advisor latency, ...).
     #[arg(long)]
     metrics_listen: Option<std::net::SocketAddr>,
+    /// File holding the learner's actor token (or set SELFTRANSFER_ACTOR_TOKEN).
+    #[arg(long)]
+    actor_token_file: Option<std::path::PathBuf>,
+}
+
+/// A request carrying the actor token, when there is one.
+fn authed<T>(message: T, token: Option<&str>) -> Result<tonic::Request<T>> {
+    let mut request = tonic::Request::new(message);
+    if let Some(t) = token {
+        let value = format!("Bearer {t}")
+            .parse()
+            .context("the actor token is not a valid header value")?;
+        request.metadata_mut().insert("authorization", value);
+    }
+    Ok(request)
 }
 
 /// The newest weights received from the learner.
@@ -57,6 +72,11 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
+    let token = crate::serve::read_token(
+        args.actor_token_file.as_ref(),
+        "SELFTRANSFER_ACTOR_TOKEN",
+        "actor",
+    )?;
     let metrics = Arc::new(ActorMetrics::default());
     if let Some(addr) = args.metrics_listen {
         let m = metrics.clone();
@@ -67,8 +87,15 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     }
     let mut backoff = Duration::from_millis(100);
     loop {
-        match run_session(&runtime, &args, &metrics) {
+        match run_session(&runtime, &args, &metrics, token.as_deref()) {
             Ok(()) => return Ok(()), // the run is done
+            Err(e)
+                if e.downcast_ref::<tonic::Status>()
+                    .is_some_and(|s| s.code() == Code::Unauthenticated) =>
+            {
+                // Retrying cannot fix a missing or wrong token.
+                return Err(e.context("the learner refused this actor"));
+            }
             Err(e) => {
                 tracing::warn!("actor session ended: {e:#}; reconnecting in {backoff:?}");
                 std::thread::sleep(backoff);
@@ -84,6 +111,7 @@ fn run_session(
     runtime: &tokio::runtime::Runtime,
     args: &ActorArgs,
     metrics: &ActorMetrics,
+    token: Option<&str>,
 ) -> Result<()> {
     // Lazy channels spawn their connection tasks on the ambient runtime.
     let _context = runtime.enter();
@@ -93,10 +121,13 @@ fn run_session(
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20);
     let reg = runtime
-        .block_on(learner.register(pb::RegisterRequest {
-            actor_name: args.name.clone(),
-            envs: args.envs as u32,
-        }))?
+        .block_on(learner.register(authed(
+            pb::RegisterRequest {
+                actor_name: args.name.clone(),
+                envs: args.envs as u32,
+            },
+            token,
+        )?))?
         .into_inner();
     tracing::info!(run_id = %reg.run_id, method = %reg.method, "registered");
     metrics.sessions.inc();
@@ -123,12 +154,14 @@ fn run_session(
     let weights_task = {
         let latest = latest.clone();
         let mut client = learner.clone();
-        let run_id = reg.run_id.clone();
+        let request = authed(
+            pb::WeightsRequest {
+                run_id: reg.run_id.clone(),
+            },
+            token,
+        )?;
         runtime.spawn(async move {
-            let mut stream = client
-                .stream_weights(pb::WeightsRequest { run_id })
-                .await?
-                .into_inner();
+            let mut stream = client.stream_weights(request).await?.into_inner();
             while let Some(w) = stream.message().await? {
                 *latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(w);
             }
@@ -264,7 +297,7 @@ fn run_session(
             });
         }
         if batch.b.rewards.len() >= reg.batch_transitions as usize {
-            match send(runtime, &mut learner, &mut batch) {
+            match send(runtime, &mut learner, &mut batch, token) {
                 Ok(ack) => {
                     metrics.batches_sent.inc();
                     phase = pb::ActPhase::try_from(ack.phase).unwrap_or(phase);
@@ -284,11 +317,12 @@ fn send(
     runtime: &tokio::runtime::Runtime,
     learner: &mut LearnerServiceClient<Channel>,
     batch: &mut Batch,
+    token: Option<&str>,
 ) -> Result<pb::TransitionAck> {
     batch.b.sequence = batch.sequence;
     let mut backoff = Duration::from_millis(50);
     for attempt in 1..=8 {
-        match runtime.block_on(learner.send_transitions(batch.b.clone())) {
+        match runtime.block_on(learner.send_transitions(authed(batch.b.clone(), token)?)) {
             Ok(ack) => {
                 let ack = ack.into_inner();
                 batch.sequence += 1;

@@ -13,7 +13,7 @@ use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -60,6 +60,11 @@ pub struct LearnerArgs {
     /// Where to serve Prometheus metrics on /metrics (the `Status` counters).
     #[arg(long)]
     metrics_listen: Option<SocketAddr>,
+    /// File holding the token actors must send (`authorization: Bearer`) with Register,
+    /// SendTransitions and StreamWeights (or set SELFTRANSFER_ACTOR_TOKEN); without either
+    /// those calls are open. Status stays open.
+    #[arg(long)]
+    actor_token_file: Option<PathBuf>,
 }
 
 enum Command {
@@ -414,9 +419,21 @@ impl Core {
 struct LearnerServer {
     commands: mpsc::Sender<Command>,
     weights: watch::Receiver<(u64, Vec<u8>)>,
+    /// Required from actors when set.
+    actor_token: Option<Arc<String>>,
 }
 
 impl LearnerServer {
+    /// The actor token check of the calls that change the learner's state.
+    fn authorize<T>(&self, request: &Request<T>) -> Result<(), Status> {
+        match &self.actor_token {
+            Some(token) => {
+                selftransfer_advisor::service::check_bearer(request.metadata(), token, "actor")
+            }
+            None => Ok(()),
+        }
+    }
+
     async fn ask<T>(&self, make: impl FnOnce(oneshot::Sender<T>) -> Command) -> Result<T, Status> {
         let (tx, rx) = oneshot::channel();
         self.commands
@@ -435,6 +452,7 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
         &self,
         request: Request<pb::RegisterRequest>,
     ) -> Result<Response<pb::RegisterResponse>, Status> {
+        self.authorize(&request)?;
         let r = request.into_inner();
         let name = if r.actor_name.is_empty() {
             "actor".to_owned()
@@ -454,6 +472,7 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
         &self,
         request: Request<pb::TransitionBatch>,
     ) -> Result<Response<pb::TransitionAck>, Status> {
+        self.authorize(&request)?;
         let batch = request.into_inner();
         self.ask(|reply| Command::Batch {
             batch: Box::new(batch),
@@ -467,8 +486,9 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
 
     async fn stream_weights(
         &self,
-        _: Request<pb::WeightsRequest>,
+        request: Request<pb::WeightsRequest>,
     ) -> Result<Response<WeightsStream>, Status> {
+        self.authorize(&request)?;
         let mut weights = self.weights.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(2);
         tokio::spawn(async move {
@@ -551,6 +571,11 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         TrainConfig::resolve(&args.train)?
     };
     let token = crate::serve::admin_token(args.admin_token_file.as_ref())?;
+    let actor_token = crate::serve::read_token(
+        args.actor_token_file.as_ref(),
+        "SELFTRANSFER_ACTOR_TOKEN",
+        "actor",
+    )?;
     if cfg.method == crate::config::Method::Dpd {
         bail!(
             "--method dpd runs embedded only for now (`selftransfer train --method dpd`): the learner service holds one learner"
@@ -620,6 +645,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         let service = LearnerServer {
             commands: commands_tx,
             weights: weights_rx,
+            actor_token: actor_token.map(Arc::new),
         };
         if let Some(addr) = args.metrics_listen {
             let listener = selftransfer_advisor::metrics::bind(addr)

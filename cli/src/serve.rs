@@ -60,17 +60,22 @@ pub struct AdvisorArgs {
 
 /// Reads the admin token from a file or the environment, never echoing it.
 pub fn admin_token(file: Option<&PathBuf>) -> Result<Option<String>> {
+    read_token(file, "SELFTRANSFER_ADMIN_TOKEN", "admin")
+}
+
+/// A secret from a file (trimmed), else from the environment variable `env`; `None` if neither.
+pub fn read_token(file: Option<&PathBuf>, env: &str, what: &str) -> Result<Option<String>> {
     let token = match file {
         Some(path) => Some(
             std::fs::read_to_string(path)
-                .with_context(|| format!("reading the admin token file {}", path.display()))?
+                .with_context(|| format!("reading the {what} token file {}", path.display()))?
                 .trim()
                 .to_owned(),
         ),
-        None => std::env::var("SELFTRANSFER_ADMIN_TOKEN").ok(),
+        None => std::env::var(env).ok(),
     };
     match token {
-        Some(t) if t.is_empty() => anyhow::bail!("the admin token is empty"),
+        Some(t) if t.is_empty() => anyhow::bail!("the {what} token is empty"),
         other => Ok(other),
     }
 }

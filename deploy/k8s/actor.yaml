@@ -24,6 +24,7 @@ spec:
             - --advisor=selftransfer-advisor:50051
             - --envs=$(SELFTRANSFER_ACTOR_ENVS)
             - --name=$(POD_NAME)
+            - --actor-token-file=/secrets/actor-token
           env:
             - name: POD_NAME
               valueFrom: {fieldRef: {fieldPath: metadata.name}}
@@ -32,3 +33,10 @@ spec:
           resources:
             requests: {cpu: "1", memory: 512Mi}
             limits: {cpu: "1", memory: 2Gi}
+          volumeMounts:
+            - {name: secrets, mountPath: /secrets, readOnly: true}
+      volumes:
+        - name: secrets
+          secret:
+            secretName: selftransfer-admin
+            items: [{key: actor-token, path: actor-token}]

@@ -44,7 +44,9 @@ spec:
             - {name: admin, mountPath: /secrets, readOnly: true}
       volumes:
         - name: admin
-          secret: {secretName: selftransfer-admin}
+          secret:
+            secretName: selftransfer-admin
+            items: [{key: token, path: token}]
 ---
 apiVersion: v1
 kind: Service

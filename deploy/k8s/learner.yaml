@@ -25,6 +25,7 @@ spec:
               if [ -f $out/config.toml ]; then set -- --resume; else set --; fi;
               exec selftransfer learner --listen 0.0.0.0:50052
               --advisor-addr selftransfer-advisor:50051 --admin-token-file /secrets/token
+              --actor-token-file /secrets/actor-token
               --out $out "$@" --config /config/train.toml --env $SELFTRANSFER_ENV
               --method $SELFTRANSFER_METHOD --steps $SELFTRANSFER_STEPS
               --advisor-episodes $SELFTRANSFER_ADVISOR_EPISODES

@@ -138,6 +138,7 @@ fn the_compose_cluster_trains_switches_and_resumes() {
         std::fs::copy(deploy().join(f), dst).unwrap();
     }
     std::fs::write(dir.path().join("admin.token"), "e2e-admin-token\n").unwrap();
+    std::fs::write(dir.path().join("actor.token"), "e2e-actor-token\n").unwrap();
     let cluster = Cluster { dir };
     let _ = cluster.compose().args(["down", "-v"]).output();
     ok(cluster.compose().args(["up", "-d", "--scale", "actor=2"]));
@@ -151,9 +152,10 @@ fn the_compose_cluster_trains_switches_and_resumes() {
         s["env_steps"].as_u64().unwrap() >= 1200
     });
     let logs = ok(cluster.compose().args(["logs", "learner", "advisor"]));
+    let logs = String::from_utf8_lossy(&logs.stdout);
     assert!(
-        !String::from_utf8_lossy(&logs.stdout).contains("e2e-admin-token"),
-        "the admin token never appears in logs"
+        !logs.contains("e2e-admin-token") && !logs.contains("e2e-actor-token"),
+        "the tokens never appear in logs"
     );
 
     // Down and up again: the learner resumes from its checkpoint in the volume.

@@ -91,6 +91,7 @@ fn the_compose_file_is_well_formed() {
         std::fs::copy(deploy().join(f), dst).unwrap();
     }
     std::fs::write(tmp.path().join("admin.token"), "test-token\n").unwrap();
+    std::fs::write(tmp.path().join("actor.token"), "test-actor-token\n").unwrap();
     let out = Command::new("docker-compose")
         .args([
             "-f",
@@ -113,6 +114,7 @@ fn the_compose_file_is_well_formed() {
         "--env=pendulum",
         "service_healthy",
         "admin_token",
+        "--actor-token-file=/run/secrets/actor_token",
     ] {
         assert!(text.contains(needle), "{needle} not in\n{text}");
     }
