@@ -155,7 +155,8 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
             .map(|l| l.last10_mean_return)
             .fold(f64::NEG_INFINITY, f64::max),
         wall_s,
-        steps_per_sec: learners.iter().map(|l| l.steps_per_sec).sum::<f64>() / 2.0,
+        // Both learners step in turn in the same wall time: their rates add up.
+        steps_per_sec: learners.iter().map(|l| l.steps_per_sec).sum::<f64>(),
         learners,
     })
 }
