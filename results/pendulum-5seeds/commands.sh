@@ -15,7 +15,8 @@ for run in runs/experiments/pendulum/pendulum/*/seed*; do
 done > results/pendulum-5seeds/eval.txt
 cp runs/experiments/pendulum/manifest.json results/pendulum-5seeds/manifest.json
 # Per method: mean +- 95% Student-t interval over seeds of the deterministic evaluation
-# (dpd: the better of its two learners per seed), and of the training steps/s.
+# (dpd: the better of its two learners per seed). (Training steps/s are not compared here:
+# the runs shared the machine with builds and tests unevenly.)
 python3 - <<'PY' > results/pendulum-5seeds/eval.md
 import collections, json, math, statistics
 T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365}
@@ -26,18 +27,13 @@ for line in open("results/pendulum-5seeds/eval.txt"):
     method, seed = parts[4], parts[5]
     r = json.loads(js)["mean_return"]
     evals[method][seed] = max(r, evals[method].get(seed, -math.inf))
-manifest = json.load(open("results/pendulum-5seeds/manifest.json"))
-sps = collections.defaultdict(list)
-for run in manifest["runs"]:
-    if run.get("summary"):
-        sps[run["id"].split("/")[1]].append(run["summary"]["steps_per_sec"])
 def ci(xs):
     m = statistics.mean(xs)
     h = T95[len(xs) - 1] * statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
     return f"{m:.1f} ± {h:.1f}"
-print("| method | seeds | deterministic eval return (10 episodes, seed 100) | per-seed | training steps/s |")
-print("|---|---|---|---|---|")
+print("| method | seeds | deterministic eval return (10 episodes, seed 100) | per seed |")
+print("|---|---|---|---|")
 for method in sorted(evals):
     xs = [evals[method][s] for s in sorted(evals[method])]
-    print(f"| {method} | {len(xs)} | {ci(xs)} | {', '.join(f'{x:.1f}' for x in xs)} | {ci(sps[method])} |")
+    print(f"| {method} | {len(xs)} | {ci(xs)} | {', '.join(f'{x:.1f}' for x in xs)} |")
 PY
