@@ -46,16 +46,16 @@ pub struct ActorArgs {
     actor_token_file: Option<std::path::PathBuf>,
 }
 
+/// The `authorization` header value of the actor token, parsed once.
+type Bearer = tonic::metadata::MetadataValue<tonic::metadata::Ascii>;
+
 /// A request carrying the actor token, when there is one.
-fn authed<T>(message: T, token: Option<&str>) -> Result<tonic::Request<T>> {
+fn authed<T>(message: T, token: Option<&Bearer>) -> tonic::Request<T> {
     let mut request = tonic::Request::new(message);
     if let Some(t) = token {
-        let value = format!("Bearer {t}")
-            .parse()
-            .context("the actor token is not a valid header value")?;
-        request.metadata_mut().insert("authorization", value);
+        request.metadata_mut().insert("authorization", t.clone());
     }
-    Ok(request)
+    request
 }
 
 /// The newest weights received from the learner.
@@ -72,11 +72,14 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let token = crate::serve::read_token(
+    let token: Option<Bearer> = crate::serve::read_token(
         args.actor_token_file.as_ref(),
         "SELFTRANSFER_ACTOR_TOKEN",
         "actor",
-    )?;
+    )?
+    .map(|t| format!("Bearer {t}").parse())
+    .transpose()
+    .context("the actor token is not a valid header value")?;
     let metrics = Arc::new(ActorMetrics::default());
     if let Some(addr) = args.metrics_listen {
         let m = metrics.clone();
@@ -87,7 +90,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     }
     let mut backoff = Duration::from_millis(100);
     loop {
-        match run_session(&runtime, &args, &metrics, token.as_deref()) {
+        match run_session(&runtime, &args, &metrics, token.as_ref()) {
             Ok(()) => return Ok(()), // the run is done
             Err(e)
                 if e.downcast_ref::<tonic::Status>()
@@ -111,7 +114,7 @@ fn run_session(
     runtime: &tokio::runtime::Runtime,
     args: &ActorArgs,
     metrics: &ActorMetrics,
-    token: Option<&str>,
+    token: Option<&Bearer>,
 ) -> Result<()> {
     // Lazy channels spawn their connection tasks on the ambient runtime.
     let _context = runtime.enter();
@@ -127,7 +130,7 @@ fn run_session(
                 envs: args.envs as u32,
             },
             token,
-        )?))?
+        )))?
         .into_inner();
     tracing::info!(run_id = %reg.run_id, method = %reg.method, "registered");
     metrics.sessions.inc();
@@ -159,7 +162,7 @@ fn run_session(
                 run_id: reg.run_id.clone(),
             },
             token,
-        )?;
+        );
         runtime.spawn(async move {
             let mut stream = client.stream_weights(request).await?.into_inner();
             while let Some(w) = stream.message().await? {
@@ -317,12 +320,12 @@ fn send(
     runtime: &tokio::runtime::Runtime,
     learner: &mut LearnerServiceClient<Channel>,
     batch: &mut Batch,
-    token: Option<&str>,
+    token: Option<&Bearer>,
 ) -> Result<pb::TransitionAck> {
     batch.b.sequence = batch.sequence;
     let mut backoff = Duration::from_millis(50);
     for attempt in 1..=8 {
-        match runtime.block_on(learner.send_transitions(authed(batch.b.clone(), token)?)) {
+        match runtime.block_on(learner.send_transitions(authed(batch.b.clone(), token))) {
             Ok(ack) => {
                 let ack = ack.into_inner();
                 batch.sequence += 1;

@@ -8,12 +8,11 @@
 //! with a `learner` column: the x-axis of the figures counts both learners' experience.
 
 use anyhow::Result;
-use indicatif::{ProgressBar, ProgressStyle};
 use selftransfer_learner::{Distiller, generation_seed};
 
 use crate::config::TrainConfig;
 use crate::metrics::{CsvLog, EpisodeRow, read_rows};
-use crate::train::{RunOptions, TrainSummary, Trainer, Worker, plot_run};
+use crate::train::{RunOptions, TrainSummary, Trainer, Worker, plot_run, steps_bar};
 
 /// Learner k's configuration: half of the steps (learner 0 takes an odd one), its own seed.
 pub fn learner_config(cfg: &TrainConfig, k: u32) -> TrainConfig {
@@ -78,17 +77,7 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
         .iter()
         .map(|t| Distiller::new(cfg.dpd.clone(), &t.learner.sac))
         .collect();
-    let bar = if opts.progress {
-        ProgressBar::new(cfg.steps)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps | {msg} (eta {eta})",
-        )
-        .expect("valid template"),
-    );
+    let bar = steps_bar(cfg.steps, opts.progress);
     let steps = |t: &[Trainer]| t.iter().map(|t| t.learner.counters.env_steps).sum::<u64>();
     bar.set_position(steps(&trainers));
     while trainers.iter().any(|t| !t.done()) {
@@ -98,12 +87,11 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
             }
             let updates_before = trainers[k].learner.counters.updates;
             let ended = workers[k].step(&mut trainers[k])?;
+            let (first, second) = trainers.split_at_mut(1);
             let (me, partner) = if k == 0 {
-                let (a, b) = trainers.split_at_mut(1);
-                (&mut a[0], &mut b[0])
+                (&mut first[0], &mut second[0])
             } else {
-                let (a, b) = trainers.split_at_mut(1);
-                (&mut b[0], &mut a[0])
+                (&mut second[0], &mut first[0])
             };
             for _ in updates_before..me.learner.counters.updates {
                 let batch = partner.learner.replay.sample(

@@ -34,7 +34,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{TrainArgs, TrainConfig};
@@ -495,17 +494,7 @@ pub fn run(spec_path: &Path, opts: &ExperimentOptions) -> Result<ExperimentSumma
         .filter(|r| r.status == RunStatus::Done)
         .map(|r| r.run.config.steps)
         .sum();
-    let bar = if opts.progress {
-        ProgressBar::new(total_steps - done_steps)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps | {msg} (eta {eta})",
-        )
-        .expect("valid template"),
-    );
+    let bar = crate::train::steps_bar(total_steps - done_steps, opts.progress);
     let started = Instant::now();
     // Seed-major order: an experiment stopped early still has every method at its first seeds.
     let mut order: Vec<usize> = (0..manifest.runs.len())

@@ -13,6 +13,30 @@ use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
+/// Runs `call` (named `what` in errors) on a channel to `addr` (TLS if the process set it up),
+/// with `timeout_s` on the connection and on the call.
+fn with_channel<T, F, Fut>(addr: &str, timeout_s: f64, what: &str, call: F) -> Result<T>
+where
+    F: FnOnce(tonic::transport::Channel) -> Fut,
+    Fut: std::future::Future<Output = Result<T, tonic::Status>>,
+{
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let timeout = Duration::from_secs_f64(timeout_s.max(0.01));
+    runtime.block_on(async {
+        let channel = selftransfer_advisor::client::endpoint(addr)?
+            .connect_timeout(timeout)
+            .timeout(timeout)
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {addr}"))?;
+        call(channel)
+            .await
+            .with_context(|| format!("{what} of {addr}"))
+    })
+}
+
 #[derive(Args)]
 pub struct HealthArgs {
     /// The service, e.g. 127.0.0.1:50051.
@@ -27,25 +51,18 @@ pub struct HealthArgs {
 }
 
 pub fn health(args: HealthArgs) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let timeout = Duration::from_secs_f64(args.timeout_s.max(0.01));
-    let status = runtime.block_on(async {
-        let channel = selftransfer_advisor::client::endpoint(&args.addr)?
-            .connect_timeout(timeout)
-            .timeout(timeout)
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {}", args.addr))?;
-        let reply = HealthClient::new(channel)
-            .check(HealthCheckRequest {
-                service: args.service.clone(),
-            })
-            .await
-            .with_context(|| format!("health check of {}", args.addr))?;
-        anyhow::Ok(reply.into_inner().status())
-    })?;
+    let request = HealthCheckRequest {
+        service: args.service.clone(),
+    };
+    let status = with_channel(
+        &args.addr,
+        args.timeout_s,
+        "health check",
+        |channel| async move {
+            let reply = HealthClient::new(channel).check(request).await?;
+            Ok(reply.into_inner().status())
+        },
+    )?;
     println!("{}", status.as_str_name());
     if status != ServingStatus::Serving {
         bail!("{} is not serving ({})", args.addr, status.as_str_name());
@@ -63,23 +80,17 @@ pub struct StatusArgs {
 }
 
 pub fn status(args: StatusArgs) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let timeout = Duration::from_secs_f64(args.timeout_s.max(0.01));
-    let s = runtime.block_on(async {
-        let channel = selftransfer_advisor::client::endpoint(&args.learner)?
-            .connect_timeout(timeout)
-            .timeout(timeout)
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {}", args.learner))?;
-        let reply = LearnerServiceClient::new(channel)
-            .status(pb::StatusRequest {})
-            .await
-            .with_context(|| format!("Status of {}", args.learner))?;
-        anyhow::Ok(reply.into_inner())
-    })?;
+    let s = with_channel(
+        &args.learner,
+        args.timeout_s,
+        "Status",
+        |channel| async move {
+            let reply = LearnerServiceClient::new(channel)
+                .status(pb::StatusRequest {})
+                .await?;
+            Ok(reply.into_inner())
+        },
+    )?;
     let json = serde_json::json!({
         "env_steps": s.env_steps,
         "episodes": s.episodes,

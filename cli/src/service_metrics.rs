@@ -100,49 +100,52 @@ pub struct ActorMetrics {
 
 impl Default for ActorMetrics {
     fn default() -> Self {
+        let (steps, advised_steps, fallback_steps, batches_sent, sessions) = Default::default();
+        let policy_version = Gauge::default();
+        let advisor_latency_seconds = Histogram::new(exponential_buckets(1e-5, 2.0, 20));
         let mut registry = Registry::with_prefix("selftransfer_actor");
-        let m = Self {
-            steps: Counter::default(),
-            advised_steps: Counter::default(),
-            fallback_steps: Counter::default(),
-            batches_sent: Counter::default(),
-            sessions: Counter::default(),
-            policy_version: Gauge::default(),
-            advisor_latency_seconds: Histogram::new(exponential_buckets(1e-5, 2.0, 20)),
-            registry: Registry::default(),
-        };
-        registry.register("steps", "Environment steps taken", m.steps.clone());
-        registry.register(
-            "advised_steps",
-            "Steps whose action an advisor candidate decided",
-            m.advised_steps.clone(),
-        );
-        registry.register(
-            "fallback_steps",
-            "Steps taken with the own policy because the advisor was unreachable",
-            m.fallback_steps.clone(),
-        );
-        registry.register(
-            "batches_sent",
-            "Transition batches acknowledged",
-            m.batches_sent.clone(),
-        );
-        registry.register(
-            "sessions",
-            "Registrations with the learner",
-            m.sessions.clone(),
-        );
+        let counters: [(&str, &str, &Counter); 5] = [
+            ("steps", "Environment steps taken", &steps),
+            (
+                "advised_steps",
+                "Steps whose action an advisor candidate decided",
+                &advised_steps,
+            ),
+            (
+                "fallback_steps",
+                "Steps taken with the own policy because the advisor was unreachable",
+                &fallback_steps,
+            ),
+            (
+                "batches_sent",
+                "Transition batches acknowledged",
+                &batches_sent,
+            ),
+            ("sessions", "Registrations with the learner", &sessions),
+        ];
+        for (name, help, counter) in counters {
+            registry.register(name, help, counter.clone());
+        }
         registry.register(
             "policy_version",
             "Version of the weights acting",
-            m.policy_version.clone(),
+            policy_version.clone(),
         );
         registry.register(
             "advisor_latency_seconds",
             "Time of one Intersect call",
-            m.advisor_latency_seconds.clone(),
+            advisor_latency_seconds.clone(),
         );
-        Self { registry, ..m }
+        Self {
+            registry,
+            steps,
+            advised_steps,
+            fallback_steps,
+            batches_sent,
+            sessions,
+            policy_version,
+            advisor_latency_seconds,
+        }
     }
 }
 

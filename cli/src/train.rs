@@ -341,17 +341,7 @@ impl Trainer {
 /// The embedded run: one rollout and the learner in one process.
 pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     let mut trainer = Trainer::open(cfg, opts)?;
-    let bar = if opts.progress {
-        ProgressBar::new(cfg.steps)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps | {msg} (eta {eta})",
-        )
-        .unwrap(),
-    );
+    let bar = steps_bar(cfg.steps, opts.progress);
     bar.set_position(trainer.learner.counters.env_steps);
 
     let mut worker = Worker::new(&trainer)?;
@@ -370,6 +360,23 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     }
     bar.finish();
     trainer.finish()
+}
+
+/// The progress bar of a run of `steps` environment steps (hidden unless `visible`), shared by
+/// `train`, `train --method dpd` and `experiment`.
+pub fn steps_bar(steps: u64, visible: bool) -> ProgressBar {
+    let bar = if visible {
+        ProgressBar::new(steps)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps | {msg} (eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    bar
 }
 
 /// The rollout side of the embedded run: one environment stepped with the trainer's policy.

@@ -87,15 +87,18 @@ impl Distiller {
 
     /// One step of L on `obs` (states from the teacher's replay buffer).
     pub fn step(&mut self, student: &mut Sac, teacher: &Sac, obs: &Tensor) -> DistillStats {
+        // One student forward: with gradients for the loss, detached for its own Q.
+        let a_student = student.actor.forward(obs).0.tanh();
         let (q_t, q_s, a_teacher) = tch::no_grad(|| {
             let a_teacher = teacher.actor.forward(obs).0.tanh();
-            let a_student = student.actor.forward(obs).0.tanh();
             let q_t = teacher.critic.forward(obs, &a_teacher).amin(0, false);
-            let q_s = student.critic.forward(obs, &a_student).amin(0, false);
+            let q_s = student
+                .critic
+                .forward(obs, &a_student.detach())
+                .amin(0, false);
             (q_t, q_s, a_teacher)
         });
         let weights = distillation_weights(&q_t, &q_s, self.config.beta);
-        let a_student = student.actor.forward(obs).0.tanh();
         let loss = distillation_loss(&a_student, &a_teacher, &weights);
         let params: Vec<&Tensor> = student.actor.params.params.iter().collect();
         let grads = Tensor::run_backward(&[&loss], &params, false, false);
