@@ -47,10 +47,10 @@ pub struct ActorArgs {
 }
 
 /// The `authorization` header value of the actor token, parsed once.
-type Bearer = tonic::metadata::MetadataValue<tonic::metadata::Ascii>;
+pub type Bearer = tonic::metadata::MetadataValue<tonic::metadata::Ascii>;
 
 /// A request carrying the actor token, when there is one.
-fn authed<T>(message: T, token: Option<&Bearer>) -> tonic::Request<T> {
+pub fn authed<T>(message: T, token: Option<&Bearer>) -> tonic::Request<T> {
     let mut request = tonic::Request::new(message);
     if let Some(t) = token {
         request.metadata_mut().insert("authorization", t.clone());

@@ -8,7 +8,7 @@
 //! with a `learner` column: the x-axis of the figures counts both learners' experience.
 
 use anyhow::Result;
-use selftransfer_learner::{Distiller, generation_seed};
+use selftransfer_learner::{TeacherBatch, generation_seed};
 
 use crate::config::TrainConfig;
 use crate::metrics::{CsvLog, EpisodeRow, read_rows};
@@ -73,10 +73,6 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     let mut episodes = merged.len() as u64;
 
     let mut workers = [Worker::new(&trainers[0])?, Worker::new(&trainers[1])?];
-    let mut distillers: Vec<Distiller> = trainers
-        .iter()
-        .map(|t| Distiller::new(cfg.dpd.clone(), &t.learner.sac))
-        .collect();
     let bar = steps_bar(cfg.steps, opts.progress);
     let steps = |t: &[Trainer]| t.iter().map(|t| t.learner.counters.env_steps).sum::<u64>();
     bar.set_position(steps(&trainers));
@@ -94,12 +90,14 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
                 (&mut second[0], &mut first[0])
             };
             for _ in updates_before..me.learner.counters.updates {
-                let batch = partner.learner.replay.sample(
+                let batch = TeacherBatch::sample(
+                    &mut partner.learner,
                     cfg.dpd.batch_size,
                     &mut me.learner.rng,
-                    me.learner.device,
                 );
-                distillers[k].step(&mut me.learner.sac, &partner.learner.sac, &batch.obs);
+                if let Some(batch) = batch {
+                    me.learner.distill(&batch);
+                }
             }
             if let Some((episode_return, length)) = ended {
                 let own_step = me.learner.counters.env_steps;

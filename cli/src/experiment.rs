@@ -71,6 +71,10 @@ fn default_threads() -> usize {
     1
 }
 
+fn default_command() -> String {
+    "train".into()
+}
+
 #[derive(Clone, Debug, Deserialize)]
 pub struct MethodSpec {
     pub method: String,
@@ -79,6 +83,10 @@ pub struct MethodSpec {
     /// Only these environments (default: all of the spec's).
     #[serde(default)]
     pub envs: Option<Vec<String>>,
+    /// How each run is made: "train" (embedded, the default) or "cluster" (the services on
+    /// loopback ports: `selftransfer cluster`, which also takes `actors` and `envs-per-actor`).
+    #[serde(default = "default_command")]
+    pub command: String,
     /// `train` flags; array values are grid axes.
     #[serde(flatten)]
     pub args: toml::Table,
@@ -94,6 +102,9 @@ pub struct PlannedRun {
     pub label: String,
     pub method: String,
     pub seed: u64,
+    /// The subcommand that makes the run: `train` or `cluster`.
+    #[serde(default = "default_command")]
+    pub command: String,
     /// `train` flags (without the binary, `--out` and `--json`).
     pub args: Vec<String>,
     pub config: TrainConfig,
@@ -162,6 +173,16 @@ struct TrainFlags {
     args: TrainArgs,
 }
 
+/// The same for `cluster`, which also takes the actor pool's size.
+#[derive(Parser)]
+#[command(no_binary_name = true)]
+struct ClusterFlags {
+    #[command(flatten)]
+    args: TrainArgs,
+    #[command(flatten)]
+    _pool: crate::local_cluster::PoolArgs,
+}
+
 impl ExperimentSpec {
     pub fn load(path: &Path) -> Result<Self> {
         let text =
@@ -182,6 +203,13 @@ impl ExperimentSpec {
         let mut runs = Vec::new();
         let mut ids = std::collections::HashSet::new();
         for m in &self.methods {
+            if !matches!(m.command.as_str(), "train" | "cluster") {
+                bail!(
+                    "method {}: command is \"train\" or \"cluster\", not {:?}",
+                    m.method,
+                    m.command
+                );
+            }
             let envs = m.envs.as_ref().unwrap_or(&self.envs);
             for variant in expand(&m.args) {
                 let label = m.label.clone().unwrap_or_else(|| {
@@ -194,6 +222,7 @@ impl ExperimentSpec {
                                 value_to_arg(v).ok().flatten().unwrap_or_default()
                             ),
                         }))
+                        .chain((m.command == "cluster").then(|| "cluster".to_owned()))
                         .collect::<Vec<_>>()
                         .join(" ")
                 });
@@ -217,16 +246,21 @@ impl ExperimentSpec {
                         if !ids.insert(id.clone()) {
                             bail!("two runs would share the folder {id}: give the methods labels");
                         }
-                        let parsed = TrainFlags::try_parse_from(&args)
-                            .map_err(|e| anyhow::anyhow!("run {id}: {e}"))?;
-                        let config = TrainConfig::resolve(&parsed.args)
-                            .with_context(|| format!("run {id}"))?;
+                        let parsed = if m.command == "cluster" {
+                            ClusterFlags::try_parse_from(&args).map(|f| f.args)
+                        } else {
+                            TrainFlags::try_parse_from(&args).map(|f| f.args)
+                        }
+                        .map_err(|e| anyhow::anyhow!("run {id}: {e}"))?;
+                        let config =
+                            TrainConfig::resolve(&parsed).with_context(|| format!("run {id}"))?;
                         runs.push(PlannedRun {
                             id,
                             env: env.clone(),
                             label: label.clone(),
                             method: m.method.clone(),
                             seed,
+                            command: m.command.clone(),
                             args,
                             config,
                         });
@@ -522,7 +556,7 @@ pub fn run(spec_path: &Path, opts: &ExperimentOptions) -> Result<ExperimentSumma
                     .with_context(|| format!("clearing {}", dir.display()))?;
             }
             std::fs::create_dir_all(&dir)?;
-            let mut command = vec![exe.display().to_string(), "train".into()];
+            let mut command = vec![exe.display().to_string(), r.run.command.clone()];
             if resume {
                 command.extend([
                     "--resume".into(),
@@ -715,6 +749,67 @@ mod tests {
             ]
         );
         assert!(runs[2].config.self_transfer.same_init);
+    }
+
+    #[test]
+    fn cluster_runs_are_planned_with_their_pool_and_labelled() {
+        let s = spec(
+            r#"
+            name = "t"
+            envs = ["pendulum"]
+            seeds = [0]
+            steps = 500
+            [[method]]
+            method = "st-pi"
+            [[method]]
+            method = "st-pi"
+            command = "cluster"
+            actors = 2
+            "#,
+        );
+        let runs = s.plan().unwrap();
+        let got: Vec<_> = runs
+            .iter()
+            .map(|r| (r.id.as_str(), r.command.as_str(), r.label.as_str()))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("pendulum/st-pi/seed0", "train", "st-pi"),
+                (
+                    "pendulum/st-pi_actors2_cluster/seed0",
+                    "cluster",
+                    "st-pi actors=2 cluster"
+                )
+            ]
+        );
+        assert!(runs[1].args.windows(2).any(|w| w == ["--actors", "2"]));
+        // A pool flag is not a `train` flag, and an unknown command is refused.
+        let embedded_pool = spec(
+            r#"
+            name = "t"
+            envs = ["pendulum"]
+            seeds = [0]
+            steps = 500
+            [[method]]
+            method = "sac"
+            actors = 2
+            "#,
+        );
+        assert!(embedded_pool.plan().is_err());
+        let unknown = spec(
+            r#"
+            name = "t"
+            envs = ["pendulum"]
+            seeds = [0]
+            steps = 500
+            [[method]]
+            method = "sac"
+            command = "serve"
+            "#,
+        );
+        let e = unknown.plan().unwrap_err().to_string();
+        assert!(e.contains("\"cluster\""), "{e}");
     }
 
     #[test]

@@ -7,8 +7,15 @@
 //! actor's partial episode is never inserted; batches are de-duplicated by (run id, sequence).
 //! A batch is acknowledged only after the updates it made due have run, which keeps the
 //! updates-per-step ratio and slows actors down instead of dropping their data.
+//!
+//! With `--method dpd` two learner processes train side by side, each with its own actors, and
+//! feed each other's distillation: each serves `DistillBatches` (states from its replay buffer
+//! with its own actions and Q-values, answered between two gradient updates) and a fetcher
+//! task keeps a few of its partner's batches ready, one per gradient update. A batch is at
+//! most a few updates old when used; an update that finds none ready (the partner is down or
+//! slow) skips its distillation step and is counted, and training goes on.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -18,9 +25,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use selftransfer_actor::ActionSource;
 use selftransfer_advisor::AdvisorClient;
-use selftransfer_learner::Transition;
+use selftransfer_learner::{TeacherBatch, Transition};
 use selftransfer_proto::v1 as pb;
 use tokio::sync::{oneshot, watch};
 use tokio_stream::Stream;
@@ -65,7 +74,21 @@ pub struct LearnerArgs {
     /// those calls are open. Status stays open.
     #[arg(long)]
     actor_token_file: Option<PathBuf>,
+    /// Method dpd: which of the two learners this is (0 or 1: its seed and its half of
+    /// --steps, as in the embedded `train --method dpd`).
+    #[arg(long, default_value_t = 0)]
+    dpd_learner: u32,
+    /// Method dpd: the partner learner's address, whose batches feed this learner's
+    /// distillation steps (it is called with this learner's actor token).
+    #[arg(long)]
+    dpd_partner: Option<String>,
+    /// Method dpd: partner batches fetched per call.
+    #[arg(long, default_value_t = 16)]
+    dpd_fetch_batches: u32,
 }
+
+/// The most states one `DistillBatches` call may ask for.
+const MAX_DISTILL_STATES: u64 = 65_536;
 
 enum Command {
     Register {
@@ -79,6 +102,27 @@ enum Command {
     Status {
         reply: oneshot::Sender<pb::StatusResponse>,
     },
+}
+
+/// A partner's `DistillBatches` call, served between gradient updates.
+struct DistillRequest {
+    request: pb::DistillBatchesRequest,
+    reply: oneshot::Sender<Result<pb::DistillBatchesResponse, Status>>,
+}
+
+/// Method dpd: this learner's side of the partnership.
+struct Partnership {
+    /// Partner calls waiting for this learner.
+    requests: mpsc::Receiver<DistillRequest>,
+    /// Batches fetched from the partner.
+    fetched: tokio::sync::mpsc::Receiver<pb::DistillBatchesResponse>,
+    ready: VecDeque<TeacherBatch>,
+    /// Draws the states this learner serves (apart from the training generator, so serving
+    /// does not change this learner's own minibatches).
+    serve_rng: ChaCha8Rng,
+    steps: u64,
+    skipped: u64,
+    partner_env_steps: u64,
 }
 
 /// The transitions of an unfinished episode, flat (row i of `obs` is `obs[i * obs_dim..]`),
@@ -124,6 +168,7 @@ struct Core {
     lag_sum: f64,
     lag_count: u64,
     last_return: f64,
+    dpd: Option<Partnership>,
 }
 
 impl Core {
@@ -284,7 +329,11 @@ impl Core {
                 None,
             );
             episode_return += f64::from(episode.rewards[i]);
+            let updates_before = self.trainer.learner.counters.updates;
             self.trainer.train_due()?;
+            let made = self.trainer.learner.counters.updates - updates_before;
+            self.distill(made);
+            self.serve_partner();
         }
         let switched = self
             .trainer
@@ -312,6 +361,68 @@ impl Core {
             .snapshot_bytes(self.policy_version, "learner weights")?;
         self.weights.send_replace((self.policy_version, bytes));
         Ok(())
+    }
+
+    /// Method dpd: one distillation step per gradient update just made, on the partner's
+    /// batches fetched in the background.
+    fn distill(&mut self, updates: u64) {
+        let Some(dpd) = &mut self.dpd else { return };
+        let learner = &mut self.trainer.learner;
+        for _ in 0..updates {
+            if dpd.ready.is_empty()
+                && let Ok(response) = dpd.fetched.try_recv()
+            {
+                match split_batches(&response, learner.replay.obs_dim, learner.replay.act_dim) {
+                    Ok(batches) => {
+                        dpd.partner_env_steps = response.env_steps;
+                        dpd.ready.extend(batches);
+                    }
+                    Err(e) => tracing::warn!("dropping the partner's batches: {e}"),
+                }
+            }
+            match dpd.ready.pop_front() {
+                Some(batch) => {
+                    learner.distill(&batch);
+                    dpd.steps += 1;
+                }
+                None => dpd.skipped += 1,
+            }
+        }
+    }
+
+    /// Method dpd: answers the partner's waiting `DistillBatches` calls.
+    fn serve_partner(&mut self) {
+        let Some(dpd) = &mut self.dpd else { return };
+        let learner = &mut self.trainer.learner;
+        while let Ok(DistillRequest { request, reply }) = dpd.requests.try_recv() {
+            let (b, k) = (request.batch_size, request.batches);
+            let states = u64::from(b) * u64::from(k);
+            let result = if b == 0 || k == 0 || states > MAX_DISTILL_STATES {
+                Err(Status::out_of_range(format!(
+                    "asked for {k} batches of {b} states: both must be positive and at most {MAX_DISTILL_STATES} states in all"
+                )))
+            } else {
+                match TeacherBatch::sample(learner, states as usize, &mut dpd.serve_rng) {
+                    None => Err(Status::failed_precondition(
+                        "this learner's replay buffer is still empty",
+                    )),
+                    Some(batch) => {
+                        let (obs, actions, q) = batch.to_rows();
+                        Ok(pb::DistillBatchesResponse {
+                            obs_dim: learner.replay.obs_dim as u32,
+                            act_dim: learner.replay.act_dim as u32,
+                            batch_size: b,
+                            obs,
+                            actions,
+                            q,
+                            env_steps: learner.counters.env_steps,
+                            episodes: learner.counters.episodes,
+                        })
+                    }
+                }
+            };
+            let _ = reply.send(result);
+        }
     }
 
     /// Hands the frozen advisor to the pusher task (which loads it into the advisor service).
@@ -364,13 +475,19 @@ impl Core {
             },
             phase: self.phase() as i32,
             last_episode_return: self.last_return,
+            distill_steps: self.dpd.as_ref().map_or(0, |d| d.steps),
+            distill_skipped: self.dpd.as_ref().map_or(0, |d| d.skipped),
+            partner_env_steps: self.dpd.as_ref().map_or(0, |d| d.partner_env_steps),
         }
     }
 
     fn run(mut self, commands: mpsc::Receiver<Command>) -> Result<()> {
         let mut finished = false;
+        // A partner's calls are answered between updates and, when idle, at least this often.
+        let wait = Duration::from_millis(if self.dpd.is_some() { 5 } else { 500 });
         loop {
-            let command = match commands.recv_timeout(Duration::from_millis(500)) {
+            self.serve_partner();
+            let command = match commands.recv_timeout(wait) {
                 Ok(c) => Some(c),
                 Err(mpsc::RecvTimeoutError::Timeout) => None,
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -415,9 +532,84 @@ impl Core {
     }
 }
 
+/// Cuts a `DistillBatches` answer into its K teacher batches, checking every shape and value.
+fn split_batches(
+    r: &pb::DistillBatchesResponse,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<Vec<TeacherBatch>, String> {
+    if (r.obs_dim as usize, r.act_dim as usize) != (obs_dim, act_dim) {
+        return Err(format!(
+            "the partner's states are {} x {} (obs x action), this learner's {obs_dim} x {act_dim}: is it training the same environment?",
+            r.obs_dim, r.act_dim
+        ));
+    }
+    let b = r.batch_size as usize;
+    if b == 0 || r.q.len() % b != 0 {
+        return Err(format!("{} states do not make batches of {b}", r.q.len()));
+    }
+    (0..r.q.len() / b)
+        .map(|k| {
+            let rows =
+                |v: &[f32], d: usize| v.get(k * b * d..(k + 1) * b * d).unwrap_or(&[]).to_vec();
+            TeacherBatch::from_rows(
+                &rows(&r.obs, obs_dim),
+                &rows(&r.actions, act_dim),
+                &rows(&r.q, 1),
+                obs_dim,
+                act_dim,
+                tch::Device::Cpu,
+            )
+        })
+        .collect()
+}
+
+/// Method dpd: keeps a few of the partner's batches ready, reconnecting with backoff.
+async fn partner_fetcher(
+    addr: String,
+    token: Option<crate::actor_worker::Bearer>,
+    request: pb::DistillBatchesRequest,
+    ready: tokio::sync::mpsc::Sender<pb::DistillBatchesResponse>,
+) {
+    let channel = match selftransfer_advisor::client::endpoint(&addr) {
+        Ok(e) => e.connect_lazy(),
+        Err(e) => {
+            tracing::error!(%addr, "bad --dpd-partner address: {e}");
+            return;
+        }
+    };
+    let mut client = pb::learner_service_client::LearnerServiceClient::new(channel)
+        .max_decoding_message_size(64 << 20);
+    let (mut backoff, mut failures) = (Duration::from_millis(100), 0u64);
+    loop {
+        let call = crate::actor_worker::authed(request, token.as_ref());
+        match client.distill_batches(call).await {
+            Ok(response) => {
+                if failures > 0 {
+                    tracing::info!(%addr, "partner learner answering again");
+                }
+                (backoff, failures) = (Duration::from_millis(100), 0);
+                if ready.send(response.into_inner()).await.is_err() {
+                    return;
+                }
+            }
+            Err(status) => {
+                if failures == 0 || failures.is_power_of_two() {
+                    tracing::warn!(%addr, failures, "partner learner: {}", status.message());
+                }
+                failures += 1;
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(5));
+            }
+        }
+    }
+}
+
 #[derive(Clone)]
 struct LearnerServer {
     commands: mpsc::Sender<Command>,
+    /// Method dpd: the partner's calls (`None`: this learner does not distil).
+    distill: Option<mpsc::Sender<DistillRequest>>,
     weights: watch::Receiver<(u64, Vec<u8>)>,
     /// Required from actors when set.
     actor_token: Option<Arc<String>>,
@@ -512,6 +704,29 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
         )))
     }
 
+    async fn distill_batches(
+        &self,
+        request: Request<pb::DistillBatchesRequest>,
+    ) -> Result<Response<pb::DistillBatchesResponse>, Status> {
+        self.authorize(&request)?;
+        let Some(distill) = &self.distill else {
+            return Err(Status::failed_precondition(
+                "this learner runs no --method dpd: it has no partner to serve",
+            ));
+        };
+        let (reply, answer) = oneshot::channel();
+        distill
+            .send(DistillRequest {
+                request: request.into_inner(),
+                reply,
+            })
+            .map_err(|_| Status::unavailable("the learner has stopped"))?;
+        answer
+            .await
+            .map_err(|_| Status::internal("the learner failed (see its log)"))?
+            .map(Response::new)
+    }
+
     async fn status(
         &self,
         _: Request<pb::StatusRequest>,
@@ -566,7 +781,15 @@ async fn advisor_pusher(
 
 pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerTls>) -> Result<()> {
     let cfg = if args.resume {
-        TrainConfig::load(&args.out.join("config.toml"))?
+        let mut cfg = TrainConfig::load(&args.out.join("config.toml"))?;
+        // `--steps` may extend a resumed run (for dpd: both learners' steps, as at the start).
+        if let Some(steps) = args.train.steps {
+            cfg.steps = steps;
+            if cfg.method == crate::config::Method::Dpd {
+                cfg.steps = crate::dpd::learner_config(&cfg, args.dpd_learner).steps;
+            }
+        }
+        cfg
     } else {
         TrainConfig::resolve(&args.train)?
     };
@@ -576,11 +799,25 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         "SELFTRANSFER_ACTOR_TOKEN",
         "actor",
     )?;
-    if cfg.method == crate::config::Method::Dpd {
-        bail!(
-            "--method dpd runs embedded only for now (`selftransfer train --method dpd`): the learner service holds one learner"
-        );
+    let dpd = cfg.method == crate::config::Method::Dpd;
+    if dpd && args.dpd_learner > 1 {
+        bail!("--dpd-learner is 0 or 1");
     }
+    if dpd && args.dpd_partner.is_none() {
+        bail!("--method dpd needs --dpd-partner (the other learner's address)");
+    }
+    if dpd && cfg.dpd.batch_size as u64 > MAX_DISTILL_STATES {
+        bail!("--dpd-batch-size is at most {MAX_DISTILL_STATES} in the cluster");
+    }
+    if !dpd && args.dpd_partner.is_some() {
+        bail!("--dpd-partner is for --method dpd");
+    }
+    // A resumed run's config.toml already holds this learner's seed and share of the steps.
+    let cfg = if dpd && !args.resume {
+        crate::dpd::learner_config(&cfg, args.dpd_learner)
+    } else {
+        cfg
+    };
     if cfg.method.intersection().is_some() && args.advisor_addr.is_none() {
         anyhow::bail!(
             "--method {} needs --advisor-addr (the advisor service)",
@@ -593,6 +830,8 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         progress: false,
     };
     let trainer = Trainer::open(&cfg, &opts)?;
+    let (distill_tx, distill_rx) = mpsc::channel();
+    let (fetched_tx, fetched_rx) = tokio::sync::mpsc::channel(2);
     let (weights_tx, weights_rx) = watch::channel((0u64, Vec::new()));
     let (push_tx, push_rx) = watch::channel(None);
     let mut core = Core {
@@ -612,6 +851,15 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         lag_sum: 0.0,
         lag_count: 0,
         last_return: f64::NAN,
+        dpd: dpd.then(|| Partnership {
+            requests: distill_rx,
+            fetched: fetched_rx,
+            ready: VecDeque::new(),
+            serve_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_1a7e),
+            steps: 0,
+            skipped: 0,
+            partner_env_steps: 0,
+        }),
     };
     core.publish()?;
     if core.advisor_version() > 0 {
@@ -630,6 +878,20 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         if let Some(addr) = args.advisor_addr.clone() {
             tokio::spawn(advisor_pusher(addr, token, push_rx));
         }
+        if let Some(partner) = args.dpd_partner.clone() {
+            let bearer = actor_token
+                .as_ref()
+                .map(|t| format!("Bearer {t}").parse())
+                .transpose()
+                .context("the actor token is not a valid header value")?;
+            let request = pb::DistillBatchesRequest {
+                batch_size: cfg.dpd.batch_size as u32,
+                batches: args
+                    .dpd_fetch_batches
+                    .clamp(1, (MAX_DISTILL_STATES as usize / cfg.dpd.batch_size).max(1) as u32),
+            };
+            tokio::spawn(partner_fetcher(partner, bearer, request, fetched_tx));
+        }
         let listener = tokio::net::TcpListener::bind(args.listen)
             .await
             .with_context(|| format!("binding {}", args.listen))?;
@@ -644,6 +906,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
             .await;
         let service = LearnerServer {
             commands: commands_tx,
+            distill: dpd.then_some(distill_tx),
             weights: weights_rx,
             actor_token: actor_token.map(Arc::new),
         };

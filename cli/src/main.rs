@@ -10,6 +10,7 @@ mod dpd;
 mod experiment;
 mod figures;
 mod learner_service;
+mod local_cluster;
 mod metrics;
 mod plot;
 mod probe;
@@ -176,6 +177,10 @@ enum Command {
     /// Serve the central learner over gRPC (selftransfer.v1.LearnerService): the same learner
     /// and run folder as `train`, fed by rollout workers.
     Learner(learner_service::LearnerArgs),
+    /// The distributed system on this machine for one run: an advisor service, the learner
+    /// service and a pool of actor processes on loopback ports (takes `train`'s flags and
+    /// leaves the same run folder, plus each process's log).
+    Cluster(local_cluster::ClusterArgs),
     /// A rollout worker: steps environments for a learner service, advised by an advisor
     /// service.
     Actor(actor_worker::ActorArgs),
@@ -564,6 +569,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::Health(args) => probe::health(args)?,
         Command::Status(args) => probe::status(args)?,
         Command::Learner(args) => learner_service::learner(args, server_tls)?,
+        Command::Cluster(args) => {
+            let json = args.json;
+            let summary = local_cluster::cluster(args)?;
+            if json {
+                println!("{summary}");
+            } else {
+                eprintln!(
+                    "done: {} episodes, {} steps, {} updates in {:.1}s; last-10 mean return {:.1}",
+                    summary["episodes"],
+                    summary["env_steps"],
+                    summary["updates"],
+                    summary["wall_s"].as_f64().unwrap_or(f64::NAN),
+                    summary["last10_mean_return"].as_f64().unwrap_or(f64::NAN),
+                );
+            }
+        }
         Command::Actor(args) => actor_worker::actor(args)?,
         Command::Bench { command } => match command {
             BenchCommand::Advisor {

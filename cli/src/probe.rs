@@ -79,18 +79,18 @@ pub struct StatusArgs {
     timeout_s: f64,
 }
 
+/// The learner service's `Status`.
+pub fn learner_status(addr: &str, timeout_s: f64) -> Result<pb::StatusResponse> {
+    with_channel(addr, timeout_s, "Status", |channel| async move {
+        let reply = LearnerServiceClient::new(channel)
+            .status(pb::StatusRequest {})
+            .await?;
+        Ok(reply.into_inner())
+    })
+}
+
 pub fn status(args: StatusArgs) -> Result<()> {
-    let s = with_channel(
-        &args.learner,
-        args.timeout_s,
-        "Status",
-        |channel| async move {
-            let reply = LearnerServiceClient::new(channel)
-                .status(pb::StatusRequest {})
-                .await?;
-            Ok(reply.into_inner())
-        },
-    )?;
+    let s = learner_status(&args.learner, args.timeout_s)?;
     let json = serde_json::json!({
         "env_steps": s.env_steps,
         "episodes": s.episodes,
@@ -104,6 +104,9 @@ pub fn status(args: StatusArgs) -> Result<()> {
         "dropped_transitions": s.dropped_transitions,
         "fallback_steps": s.fallback_steps,
         "mean_policy_lag": s.mean_policy_lag,
+        "distill_steps": s.distill_steps,
+        "distill_skipped": s.distill_skipped,
+        "partner_env_steps": s.partner_env_steps,
         "phase": s.phase().as_str_name(),
         "last_episode_return": s.last_episode_return,
     });

@@ -83,6 +83,21 @@ pub fn learner_text(s: &pb::StatusResponse) -> String {
         "Return of the most recent episode",
         s.last_episode_return,
     );
+    gauge(
+        "distill_steps",
+        "Dual Policy Distillation steps taken (method dpd)",
+        s.distill_steps as f64,
+    );
+    gauge(
+        "distill_skipped",
+        "Gradient updates that found no partner batch ready (method dpd)",
+        s.distill_skipped as f64,
+    );
+    gauge(
+        "partner_env_steps",
+        "The partner learner's env steps at its latest batch (method dpd)",
+        s.partner_env_steps as f64,
+    );
     encode(&registry)
 }
 

@@ -96,6 +96,12 @@ impl Trainer {
             spec.action_space.high.clone(),
         );
         let mut learner = Learner::new(cfg.sac.clone(), spec.obs_dim(), scale, cfg.seed, device);
+        if cfg.method == crate::config::Method::Dpd {
+            learner.distiller = Some(selftransfer_learner::Distiller::new(
+                cfg.dpd.clone(),
+                &learner.sac,
+            ));
+        }
 
         let mut state = LoopState {
             actor_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x00ac_700a),

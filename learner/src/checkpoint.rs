@@ -68,7 +68,11 @@ pub fn save(
         .tempdir_in(root)?;
 
     let mut agent = Vec::new();
-    Tensor::save_multi_to_stream(&learner.sac.named_tensors(), &mut agent)?;
+    let mut tensors = learner.sac.named_tensors();
+    if let Some(d) = &learner.distiller {
+        tensors.extend(d.state());
+    }
+    Tensor::save_multi_to_stream(&tensors, &mut agent)?;
     write_bundle(
         &tmp.path().join("agent.st"),
         "sac-agent",
@@ -132,6 +136,10 @@ pub fn load(dir: &Path, learner: &mut Learner) -> Result<Restored> {
         .sac
         .load_named_tensors(&named)
         .map_err(anyhow::Error::msg)?;
+    if let Some(d) = &mut learner.distiller {
+        d.load_state(&named)
+            .map_err(|e| anyhow::anyhow!("{}: {e} (not a dpd checkpoint?)", dir.display()))?;
+    }
 
     let (meta, replay) = read_bundle(&dir.join("replay.st"), "replay")?;
     let replay = ReplayBuffer::from_bytes(&meta, &replay).map_err(anyhow::Error::msg)?;
@@ -221,6 +229,59 @@ mod tests {
             (m, s)
         };
         assert_eq!(p(&a), p(&b), "resumed run diverged");
+    }
+
+    #[test]
+    fn resume_restores_the_distillation_optimiser() {
+        let with_distiller = || {
+            let mut l = learner();
+            l.distiller = Some(crate::Distiller::new(crate::DpdConfig::default(), &l.sac));
+            l
+        };
+        let teacher = {
+            let mut t = learner();
+            t.sac = crate::Sac::new(
+                t.sac.config.clone(),
+                2,
+                ActionScale::new(vec![-1.0], vec![1.0]),
+                7,
+                Device::Cpu,
+            );
+            t
+        };
+        let batch = || {
+            let obs = Tensor::from_slice(&[0.1f32, 0.2, -0.3, 0.4, 0.9, -0.8]).reshape([3, 2]);
+            crate::TeacherBatch::label(&teacher.sac, obs)
+        };
+        let distill = |l: &mut Learner, n: usize| {
+            for _ in 0..n {
+                l.distill(&batch()).unwrap();
+            }
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let mut a = with_distiller();
+        feed(&mut a, 10);
+        distill(&mut a, 5);
+        save(dir.path(), &a, None, serde_json::Value::Null, 1).unwrap();
+        let mut b = with_distiller();
+        load(&latest(dir.path()).unwrap(), &mut b).unwrap();
+        // Fresh moments would take a different step from here.
+        let mut c = with_distiller();
+        load(&latest(dir.path()).unwrap(), &mut c).unwrap();
+        c.distiller = Some(crate::Distiller::new(crate::DpdConfig::default(), &c.sac));
+        distill(&mut a, 3);
+        distill(&mut b, 3);
+        distill(&mut c, 3);
+        assert!(a.sac.actor.params.flat.equal(&b.sac.actor.params.flat));
+        assert!(!a.sac.actor.params.flat.equal(&c.sac.actor.params.flat));
+        // A plain SAC checkpoint cannot resume a dpd learner.
+        let plain = tempfile::tempdir().unwrap();
+        save(plain.path(), &learner(), None, serde_json::Value::Null, 1).unwrap();
+        let err = load(&latest(plain.path()).unwrap(), &mut with_distiller())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("distill_opt"), "{err}");
     }
 
     #[test]

@@ -70,6 +70,92 @@ pub struct DistillStats {
     pub teacher_better: f64,
 }
 
+/// What a student needs of its teacher for one step: states s_b from the teacher's replay
+/// buffer, the teacher's action a_T = tanh(mu_T(s_b)) and Q_T(s_b, a_T). In one process it is
+/// computed from the partner's learner ([`TeacherBatch::sample`]); in the cluster the partner's
+/// own process computes it and sends it over gRPC (`LearnerService.DistillBatch`), and
+/// [`TeacherBatch::from_rows`] checks what arrived.
+pub struct TeacherBatch {
+    /// B x obs_dim.
+    pub obs: Tensor,
+    /// B x act_dim, in [-1, 1].
+    pub action: Tensor,
+    /// B.
+    pub q: Tensor,
+}
+
+impl TeacherBatch {
+    /// `n` states drawn (with `rng`) from `teacher`'s replay buffer, with its actions and Q.
+    pub fn sample(
+        teacher: &mut crate::Learner,
+        n: usize,
+        rng: &mut impl rand::Rng,
+    ) -> Option<Self> {
+        if teacher.replay.is_empty() {
+            return None;
+        }
+        let obs = teacher.replay.sample(n, rng, teacher.device).obs;
+        Some(Self::label(&teacher.sac, obs))
+    }
+
+    /// The teacher's actions and Q-values on `obs`.
+    pub fn label(teacher: &Sac, obs: Tensor) -> Self {
+        tch::no_grad(|| {
+            let action = teacher.actor.forward(&obs).0.tanh();
+            let q = teacher.critic.forward(&obs, &action).amin(0, false);
+            Self { obs, action, q }
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.q.size()[0] as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The batch as flat row-major vectors (obs, action, q): the wire format.
+    pub fn to_rows(&self) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let flat = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap_or_default();
+        (flat(&self.obs), flat(&self.action), flat(&self.q))
+    }
+
+    /// Rebuilds a batch from the wire format, refusing wrong shapes and non-finite values.
+    pub fn from_rows(
+        obs: &[f32],
+        action: &[f32],
+        q: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        device: tch::Device,
+    ) -> Result<Self, String> {
+        let b = q.len();
+        if b == 0 {
+            return Err("an empty distillation batch".into());
+        }
+        if obs.len() != b * obs_dim || action.len() != b * act_dim {
+            return Err(format!(
+                "a batch of {b} states needs obs of {b} x {obs_dim} and actions of {b} x {act_dim}, got {} and {} values",
+                obs.len(),
+                action.len()
+            ));
+        }
+        if !obs.iter().chain(action).chain(q).all(|v| v.is_finite()) {
+            return Err("the distillation batch holds NaN or infinite values".into());
+        }
+        if action.iter().any(|a| a.abs() > 1.0) {
+            return Err("teacher actions must lie in [-1, 1]".into());
+        }
+        let t = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).reshape(shape).to_device(device);
+        Ok(Self {
+            obs: t(obs, &[b as i64, obs_dim as i64]),
+            action: t(action, &[b as i64, act_dim as i64]),
+            q: t(q, &[b as i64]),
+        })
+    }
+}
+
 /// The distillation optimiser of one learner (Adam over its actor's parameters).
 pub struct Distiller {
     pub config: DpdConfig,
@@ -85,21 +171,19 @@ impl Distiller {
         }
     }
 
-    /// One step of L on `obs` (states from the teacher's replay buffer).
-    pub fn step(&mut self, student: &mut Sac, teacher: &Sac, obs: &Tensor) -> DistillStats {
+    /// One step of L on a teacher batch.
+    pub fn step(&mut self, student: &mut Sac, teacher: &TeacherBatch) -> DistillStats {
+        let obs = &teacher.obs;
         // One student forward: with gradients for the loss, detached for its own Q.
         let a_student = student.actor.forward(obs).0.tanh();
-        let (q_t, q_s, a_teacher) = tch::no_grad(|| {
-            let a_teacher = teacher.actor.forward(obs).0.tanh();
-            let q_t = teacher.critic.forward(obs, &a_teacher).amin(0, false);
-            let q_s = student
+        let q_s = tch::no_grad(|| {
+            student
                 .critic
                 .forward(obs, &a_student.detach())
-                .amin(0, false);
-            (q_t, q_s, a_teacher)
+                .amin(0, false)
         });
-        let weights = distillation_weights(&q_t, &q_s, self.config.beta);
-        let loss = distillation_loss(&a_student, &a_teacher, &weights);
+        let weights = distillation_weights(&teacher.q, &q_s, self.config.beta);
+        let loss = distillation_loss(&a_student, &teacher.action, &weights);
         let params: Vec<&Tensor> = student.actor.params.params.iter().collect();
         let grads = Tensor::run_backward(&[&loss], &params, false, false);
         self.opt.step(
@@ -108,14 +192,30 @@ impl Distiller {
         );
         DistillStats {
             loss: loss.double_value(&[]),
-            teacher_better: q_t
+            teacher_better: teacher
+                .q
                 .gt_tensor(&q_s)
                 .to_kind(Kind::Float)
                 .mean(Kind::Float)
                 .double_value(&[]),
         }
     }
+
+    /// The optimiser's moments, for checkpoints.
+    pub fn state(&self) -> Vec<(String, Tensor)> {
+        self.opt.state(STATE_PREFIX)
+    }
+
+    /// Restores what [`Distiller::state`] saved.
+    pub fn load_state(
+        &mut self,
+        named: &std::collections::HashMap<String, Tensor>,
+    ) -> Result<(), String> {
+        self.opt.load_state(STATE_PREFIX, named)
+    }
 }
+
+const STATE_PREFIX: &str = "distill_opt";
 
 #[cfg(test)]
 mod tests {
@@ -160,6 +260,29 @@ mod tests {
         assert!((l - 0.2).abs() < 1e-6, "{l}");
     }
 
+    #[test]
+    fn wire_rows_round_trip_and_bad_rows_are_refused() {
+        let teacher = sac(3);
+        let obs = Tensor::from_slice(&[0.1f32, -0.2, 0.3, 1.0, 0.0, -1.0]).reshape([2, 3]);
+        let batch = TeacherBatch::label(&teacher, obs);
+        let (o, a, q) = batch.to_rows();
+        assert_eq!((o.len(), a.len(), q.len()), (6, 4, 2));
+        let back = TeacherBatch::from_rows(&o, &a, &q, 3, 2, Device::Cpu).unwrap();
+        assert!(back.obs.equal(&batch.obs) && back.action.equal(&batch.action));
+        assert!(back.q.equal(&batch.q));
+        let err = |o: &[f32], a: &[f32], q: &[f32]| {
+            TeacherBatch::from_rows(o, a, q, 3, 2, Device::Cpu)
+                .err()
+                .unwrap()
+        };
+        assert!(err(&o[..5], &a, &q).contains("2 x 3"));
+        assert!(err(&o, &a, &[]).contains("empty"));
+        let mut nan = o.clone();
+        nan[4] = f32::NAN;
+        assert!(err(&nan, &a, &q).contains("NaN"));
+        assert!(err(&o, &[0.0, 2.0, 0.0, 0.0], &q).contains("[-1, 1]"));
+    }
+
     fn sac(seed: u64) -> Sac {
         let cfg = SacConfig {
             hidden: vec![16, 16],
@@ -198,7 +321,10 @@ mod tests {
         };
         let before = gap(&student);
         for _ in 0..50 {
-            d.step(&mut student, &teacher, &obs);
+            d.step(
+                &mut student,
+                &TeacherBatch::label(&teacher, obs.shallow_clone()),
+            );
         }
         let after = gap(&student);
         assert!(after < 0.5 * before, "gap {before} -> {after}");

@@ -7,7 +7,9 @@ use selftransfer_policy::ActionScale;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
-use crate::{ReplayBuffer, Sac, SacConfig, Transition, UpdateStats};
+use crate::{
+    DistillStats, Distiller, ReplayBuffer, Sac, SacConfig, TeacherBatch, Transition, UpdateStats,
+};
 
 /// Progress counters; checkpoints save them and `--resume` restores them.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -37,6 +39,8 @@ pub struct Learner {
     /// Drives minibatch sampling and the update noise.
     pub rng: ChaCha8Rng,
     pub device: Device,
+    /// Dual Policy Distillation's optimiser (method dpd only); checkpoints keep its moments.
+    pub distiller: Option<Distiller>,
 }
 
 impl Learner {
@@ -54,7 +58,14 @@ impl Learner {
             counters: Counters::default(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5ac_1ea4),
             device,
+            distiller: None,
         }
+    }
+
+    /// One distillation step toward a teacher batch (a no-op without a distiller).
+    pub fn distill(&mut self, teacher: &TeacherBatch) -> Option<DistillStats> {
+        let distiller = self.distiller.as_mut()?;
+        Some(distiller.step(&mut self.sac, teacher))
     }
 
     pub fn config(&self) -> &SacConfig {

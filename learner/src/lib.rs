@@ -17,7 +17,7 @@ mod self_transfer;
 pub use adam::Adam;
 pub use config::{Preset, SacConfig};
 pub use critic::TwinCritic;
-pub use dpd::{DistillStats, Distiller, DpdConfig};
+pub use dpd::{DistillStats, Distiller, DpdConfig, TeacherBatch};
 pub use learner::{Counters, Learner};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use sac::{Sac, UpdateStats};

@@ -370,8 +370,83 @@ async fn learner_deduplicates_batches_and_rejects_bad_ones() {
         c.send_transitions(stranger).await.unwrap_err().code(),
         Code::NotFound
     );
+    // A learner that runs no dpd has no distillation batches to give.
+    let no_dpd = c
+        .distill_batches(pb::DistillBatchesRequest {
+            batch_size: 4,
+            batches: 1,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(no_dpd.code(), Code::FailedPrecondition, "{no_dpd:?}");
     // Still serving, and the bad batches inserted nothing.
     c.send_transitions(batch(1)).await.unwrap();
     let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
     assert_eq!((s.env_steps, s.episodes), (6, 2));
+}
+
+/// `selftransfer cluster`: advisor, learner and two actor processes for one run, stopped at its
+/// end; `--resume` extends it.
+#[test]
+fn the_cluster_command_runs_a_run_to_its_end_and_resumes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let args = [
+        "cluster",
+        "--env",
+        "pendulum",
+        "--method",
+        "st-pi",
+        "--preset",
+        "sb3",
+        "--seed",
+        "2",
+        "--steps",
+        "1200",
+        "--advisor-episodes",
+        "2",
+        "--candidates",
+        "256",
+        "--hidden",
+        "32,32",
+        "--threads",
+        "1",
+        "--checkpoint-every-steps",
+        "400",
+        "--actors",
+        "2",
+        "--json",
+        "--out",
+    ];
+    let mut first: Vec<&str> = args.to_vec();
+    first.push(out.to_str().unwrap());
+    let summary = selftransfer_e2e::stdout_json(&selftransfer_e2e::run_ok(&first));
+    assert!(summary["env_steps"].as_u64().unwrap() >= 1200, "{summary}");
+    assert_eq!(summary["cluster"]["actors"], 2, "{summary}");
+    for log in ["advisor.log", "learner.log", "actor-0.log", "actor-1.log"] {
+        assert!(out.join(log).is_file(), "{log}");
+    }
+    // The advisor switched after episode 2: later episodes carry version 1.
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    let version = header.iter().position(|h| *h == "advisor_version").unwrap();
+    let versions: Vec<&str> = metrics
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(version).unwrap())
+        .collect();
+    assert_eq!(&versions[..2], ["0", "0"], "{metrics}");
+    assert!(versions[2..].iter().all(|v| *v == "1"), "{metrics}");
+
+    let resumed = selftransfer_e2e::stdout_json(&selftransfer_e2e::run_ok(&[
+        "cluster",
+        "--resume",
+        out.to_str().unwrap(),
+        "--steps",
+        "1600",
+        "--json",
+    ]));
+    assert!(resumed["env_steps"].as_u64().unwrap() >= 1600, "{resumed}");
+    let rows = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(rows.lines().count() > metrics.lines().count());
 }

@@ -1,0 +1,265 @@
+//! `selftransfer cluster`: the distributed system on one machine in one command. It starts the
+//! advisor service (for the Self-Transfer methods), the learner service and a pool of actor
+//! processes on loopback ports, runs one training run to its end and stops them. It takes
+//! `train`'s flags and leaves the same run folder (plus each process's log), so the experiment
+//! runner can put cluster runs beside embedded ones (`command = "cluster"` in a spec).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use crate::config::{TrainArgs, TrainConfig};
+
+#[derive(Args, Clone, Debug)]
+pub struct PoolArgs {
+    /// Actor processes.
+    #[arg(long, default_value_t = 2)]
+    pub actors: u32,
+    /// Environments each actor steps.
+    #[arg(long, default_value_t = 1)]
+    pub envs_per_actor: u32,
+}
+
+#[derive(Args)]
+pub struct ClusterArgs {
+    #[command(flatten)]
+    pub train: TrainArgs,
+    #[command(flatten)]
+    pub pool: PoolArgs,
+    /// Run folder (the same files as `train`, plus advisor.log, learner.log, actor-K.log).
+    #[arg(long, default_value = "runs/cluster-local")]
+    pub out: PathBuf,
+    /// Continue the run in this folder from its latest checkpoint (`--steps` may extend it).
+    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    pub resume: Option<PathBuf>,
+    /// Print the summary as JSON instead of a progress bar.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The cluster's processes, stopped (SIGTERM, then SIGKILL) when dropped.
+#[derive(Default)]
+struct Processes {
+    children: Vec<(String, Child)>,
+}
+
+impl Processes {
+    fn stop(&mut self) {
+        for (_, child) in &mut self.children {
+            // SIGTERM first: the services shut down cleanly (their logs end properly).
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        for (_, child) in &mut self.children {
+            while Instant::now() < deadline && matches!(child.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Processes {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Starts `selftransfer <args>` with stderr into `log`; its stdout lines arrive on the receiver.
+fn spawn(args: &[String], log: &Path) -> Result<(Child, mpsc::Receiver<String>)> {
+    let exe = std::env::current_exe().context("locating the selftransfer binary")?;
+    let log_file =
+        std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    let mut child = Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(log_file)
+        .spawn()
+        .with_context(|| format!("starting selftransfer {}", args.join(" ")))?;
+    let stdout = child.stdout.take().expect("piped stdout");
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    Ok((child, rx))
+}
+
+/// Waits for a service's `{"event": "listening", "addr": ...}` line.
+fn listening_addr(lines: &mpsc::Receiver<String>, what: &str, log: &Path) -> Result<String> {
+    let line = lines
+        .recv_timeout(Duration::from_secs(120))
+        .map_err(|_| anyhow::anyhow!("the {what} did not start; see {}", log.display()))?;
+    let event: serde_json::Value = serde_json::from_str(&line)
+        .with_context(|| format!("the {what} printed {line:?}; see {}", log.display()))?;
+    event["addr"]
+        .as_str()
+        .map(str::to_owned)
+        .with_context(|| format!("the {what} printed no address: {line}"))
+}
+
+pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
+    let (cfg, out) = match &args.resume {
+        Some(dir) => {
+            let mut cfg = TrainConfig::load(&dir.join("config.toml"))?;
+            if let Some(steps) = args.train.steps {
+                cfg.steps = steps;
+            }
+            (cfg, dir.clone())
+        }
+        None => (TrainConfig::resolve(&args.train)?, args.out.clone()),
+    };
+    if cfg.method == crate::config::Method::Dpd {
+        bail!(
+            "`cluster` runs one learner; for dpd start two learners that name each other (docs/API.md)"
+        );
+    }
+    if args.pool.actors == 0 || args.pool.envs_per_actor == 0 {
+        bail!("--actors and --envs-per-actor must be at least 1");
+    }
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // The learner reads the resolved configuration from a file, so that it is exactly this one.
+    let resolved = out.join("cluster-train.toml");
+    selftransfer_policy::io::write_atomic(&resolved, cfg.to_toml().as_bytes())?;
+    let s = |x: &str| x.to_owned();
+    let mut processes = Processes::default();
+
+    let advisor_addr = if cfg.method.intersection().is_some() {
+        let token = tempfile::NamedTempFile::new()?;
+        std::fs::write(token.path(), format!("{:032x}", rand::random::<u128>()))?;
+        let (token_file, token_path) = token.keep()?;
+        drop(token_file);
+        let log = out.join("advisor.log");
+        let (child, lines) = spawn(
+            &[
+                s("advisor"),
+                s("--listen"),
+                s("127.0.0.1:0"),
+                s("--env"),
+                cfg.env.clone(),
+                s("--admin-token-file"),
+                token_path.display().to_string(),
+                s("--workers"),
+                cfg.threads.max(1).to_string(),
+            ],
+            &log,
+        )?;
+        processes.children.push((s("advisor"), child));
+        let addr = listening_addr(&lines, "advisor", &log)?;
+        Some((addr, token_path))
+    } else {
+        None
+    };
+
+    let mut learner_args = vec![s("learner"), s("--listen"), s("127.0.0.1:0")];
+    learner_args.extend([s("--out"), out.display().to_string()]);
+    match &args.resume {
+        Some(_) => learner_args.extend([s("--resume"), s("--steps"), cfg.steps.to_string()]),
+        None => learner_args.extend([s("--config"), resolved.display().to_string()]),
+    }
+    if let Some((addr, token)) = &advisor_addr {
+        learner_args.extend([s("--advisor-addr"), addr.clone()]);
+        learner_args.extend([s("--admin-token-file"), token.display().to_string()]);
+    }
+    let log = out.join("learner.log");
+    let (child, learner_lines) = spawn(&learner_args, &log)?;
+    processes.children.push((s("learner"), child));
+    let learner_addr = listening_addr(&learner_lines, "learner", &log)?;
+
+    for k in 0..args.pool.actors {
+        let mut actor_args = vec![
+            s("actor"),
+            s("--learner"),
+            learner_addr.clone(),
+            s("--envs"),
+            args.pool.envs_per_actor.to_string(),
+            s("--name"),
+            format!("actor-{k}"),
+        ];
+        if let Some((addr, _)) = &advisor_addr {
+            actor_args.extend([s("--advisor"), addr.clone()]);
+        }
+        let (child, _) = spawn(&actor_args, &out.join(format!("actor-{k}.log")))?;
+        processes.children.push((format!("actor-{k}"), child));
+    }
+
+    let bar = crate::train::steps_bar(cfg.steps, !args.json);
+    let mut last_status = None;
+    let summary: serde_json::Value = loop {
+        match learner_lines.recv_timeout(Duration::from_secs(1)) {
+            Ok(line) => {
+                if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line)
+                    && v.get("env_steps").is_some()
+                {
+                    break v;
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                bail!(
+                    "the learner exited before the run finished; see {}",
+                    log.display()
+                )
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+        }
+        if let Ok(status) = crate::probe::learner_status(&learner_addr, 2.0) {
+            bar.set_position(status.env_steps);
+            bar.set_message(format!(
+                "ep {} | advisor v{} | actors {} | last return {:.1}",
+                status.episodes,
+                status.advisor_version,
+                status.live_actors,
+                status.last_episode_return
+            ));
+            last_status = Some(status);
+        }
+        let actors_alive = processes
+            .children
+            .iter_mut()
+            .any(|(name, child)| name.starts_with("actor") && matches!(child.try_wait(), Ok(None)));
+        if !actors_alive {
+            bail!(
+                "every actor exited before the run finished; see {}/actor-*.log",
+                out.display()
+            );
+        }
+    };
+    bar.finish();
+    // The actors see the Done phase and leave by themselves; the rest is stopped.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    for (name, child) in &mut processes.children {
+        while name.starts_with("actor")
+            && Instant::now() < deadline
+            && matches!(child.try_wait(), Ok(None))
+        {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    processes.stop();
+    if let Some((_, token)) = advisor_addr {
+        let _ = std::fs::remove_file(token);
+    }
+    let mut summary = summary;
+    summary["cluster"] = serde_json::json!({
+        "actors": args.pool.actors,
+        "envs_per_actor": args.pool.envs_per_actor,
+        "fallback_steps": last_status.as_ref().map(|s| s.fallback_steps),
+        "dropped_transitions": last_status.as_ref().map(|s| s.dropped_transitions),
+        "duplicate_batches": last_status.as_ref().map(|s| s.duplicate_batches),
+        "mean_policy_lag": last_status.as_ref().map(|s| s.mean_policy_lag),
+    });
+    Ok(summary)
+}
