@@ -51,6 +51,7 @@ pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> 
             label: label.clone(),
             color,
             x0: 1.0,
+            dx: 1.0,
             mean,
             half_width,
             seeds: seeds.len(),

@@ -104,7 +104,7 @@ pub struct PlannedRun {
     pub seed: u64,
     /// The subcommand that makes the run: `train` or `cluster`.
     #[serde(default = "default_command")]
-    pub command: String,
+    pub subcommand: String,
     /// `train` flags (without the binary, `--out` and `--json`).
     pub args: Vec<String>,
     pub config: TrainConfig,
@@ -260,7 +260,7 @@ impl ExperimentSpec {
                             label: label.clone(),
                             method: m.method.clone(),
                             seed,
-                            command: m.command.clone(),
+                            subcommand: m.command.clone(),
                             args,
                             config,
                         });
@@ -440,7 +440,12 @@ pub fn run(spec_path: &Path, opts: &ExperimentOptions) -> Result<ExperimentSumma
     let out = &opts.out;
     if opts.dry_run {
         for r in &planned {
-            println!("{}: selftransfer train {}", r.id, r.args.join(" "));
+            println!(
+                "{}: selftransfer {} {}",
+                r.id,
+                r.subcommand,
+                r.args.join(" ")
+            );
         }
         return Ok(ExperimentSummary {
             runs: planned.len(),
@@ -556,7 +561,7 @@ pub fn run(spec_path: &Path, opts: &ExperimentOptions) -> Result<ExperimentSumma
                     .with_context(|| format!("clearing {}", dir.display()))?;
             }
             std::fs::create_dir_all(&dir)?;
-            let mut command = vec![exe.display().to_string(), r.run.command.clone()];
+            let mut command = vec![exe.display().to_string(), r.run.subcommand.clone()];
             if resume {
                 command.extend([
                     "--resume".into(),
@@ -770,7 +775,7 @@ mod tests {
         let runs = s.plan().unwrap();
         let got: Vec<_> = runs
             .iter()
-            .map(|r| (r.id.as_str(), r.command.as_str(), r.label.as_str()))
+            .map(|r| (r.id.as_str(), r.subcommand.as_str(), r.label.as_str()))
             .collect();
         assert_eq!(
             got,

@@ -5,6 +5,8 @@
 //!   method, 95% confidence bands across seeds, dashed lines at the advisor switch.
 //! - Figure 2 (`figure2.png`/`.svg`): per environment, each method's gain over the baseline
 //!   (mean return minus the baseline's) with its 95% Welch interval.
+//! - Figure 3 (`figure3.png`/`.svg`, not in the paper): Figure 1 against environment steps,
+//!   which reads better where episode lengths change by orders of magnitude (Hopper's falls).
 //! - `summary.md` / `summary.csv`: final return, area under the curve, and the gain over the
 //!   baseline of both, with 95% Welch intervals and p-values.
 
@@ -27,6 +29,8 @@ pub const FINAL_EPISODES: usize = 10;
 struct SeedRun {
     returns: Vec<f64>,
     learners: Vec<u32>,
+    /// Environment steps (of both learners, for dpd) when each episode ended.
+    steps: Vec<u64>,
 }
 
 impl SeedRun {
@@ -66,6 +70,18 @@ impl SeedRun {
         best
     }
 
+    /// At each step of `grid`, the smoothed return of the last episode that had ended by then
+    /// (NaN before the first).
+    fn smoothed_at_steps(&self, window: usize, grid: &[f64]) -> Vec<f64> {
+        let smooth = self.smoothed(window);
+        grid.iter()
+            .map(|&x| match self.steps.partition_point(|&s| s as f64 <= x) {
+                0 => f64::NAN,
+                ended => smooth[ended - 1],
+            })
+            .collect()
+    }
+
     /// The run's final return (mean of its last episodes) and its mean return over the first
     /// `horizon` episodes of the timeline; for two learners, those of the better learner.
     fn final_and_auc(&self, horizon: usize) -> (f64, f64) {
@@ -96,6 +112,8 @@ struct Group {
     color: usize,
     /// Episodes at which the advisor switched (Self-Transfer methods).
     switches: Vec<f64>,
+    /// Per seed, the step of the first switch (Self-Transfer methods).
+    switch_steps: Vec<f64>,
     seeds: Vec<SeedRun>,
 }
 
@@ -163,6 +181,7 @@ fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
             .or_insert_with(|| Group {
                 color,
                 switches: Vec::new(),
+                switch_steps: Vec::new(),
                 seeds: Vec::new(),
             });
         let cfg = &r.run.config;
@@ -174,10 +193,14 @@ fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
                     group.switches.push(e);
                 }
             }
+            if let Some(row) = rows.get(st.advisor_episodes.max(1) as usize - 1) {
+                group.switch_steps.push(row.step as f64);
+            }
         }
         group.seeds.push(SeedRun {
             returns: rows.iter().map(|r| r.episode_return).collect(),
             learners: rows.iter().map(|r| r.learner).collect(),
+            steps: rows.iter().map(|r| r.step).collect(),
         });
     }
     if envs.is_empty() {
@@ -188,6 +211,9 @@ fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
     }
     Ok((manifest, envs))
 }
+
+/// Points of Figure 3's steps axis.
+const STEP_POINTS: usize = 100;
 
 fn auto_window(episodes: usize) -> usize {
     (episodes / 20).clamp(1, 50)
@@ -213,6 +239,7 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let mut fig1 = Vec::new();
     let mut fig2 = Vec::new();
+    let mut fig3 = Vec::new();
     let mut curves_csv = String::from("figure,env,method,episode,mean,ci95_half_width,seeds\n");
     let mut csv = String::from(
         "env,method,seeds,episodes_common,final_return,final_ci95,auc,auc_ci95,gain_final,gain_final_ci95,p_final,gain_auc,gain_auc_ci95,p_auc\n",
@@ -250,6 +277,7 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
                 label: label.clone(),
                 color: g.color,
                 x0: 1.0,
+                dx: 1.0,
                 mean,
                 half_width: half,
                 seeds: g.seeds.len(),
@@ -262,6 +290,59 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
             y_desc: "episode return".into(),
             bands,
             markers: markers.clone(),
+            zero_line: false,
+        });
+        // Figure 3: Figure 1 against environment steps.
+        let budget = groups
+            .values()
+            .flat_map(|g| g.seeds.iter().filter_map(|s| s.steps.last().copied()))
+            .max()
+            .unwrap_or(0) as f64;
+        let dx = (budget / STEP_POINTS as f64).max(1.0);
+        let grid: Vec<f64> = (1..=STEP_POINTS).map(|i| i as f64 * dx).collect();
+        let mut bands = Vec::new();
+        let mut step_markers = Vec::new();
+        for (label, g) in groups {
+            let per_seed: Vec<Vec<f64>> = g
+                .seeds
+                .iter()
+                .map(|s| s.smoothed_at_steps(window, &grid))
+                .collect();
+            // From the first point at which every seed has finished an episode.
+            let start = (0..grid.len())
+                .find(|&i| per_seed.iter().all(|v| v[i].is_finite()))
+                .unwrap_or(grid.len());
+            let (mean, half): (Vec<f64>, Vec<f64>) = (start..grid.len())
+                .map(|i| mean_ci95(&per_seed.iter().map(|v| v[i]).collect::<Vec<_>>()))
+                .unzip();
+            for (k, (m, h)) in mean.iter().zip(&half).enumerate() {
+                writeln!(
+                    curves_csv,
+                    "3,{env},{label},{},{m},{h},{}",
+                    grid[start + k],
+                    g.seeds.len()
+                )?;
+            }
+            bands.push(Band {
+                label: label.clone(),
+                color: g.color,
+                x0: grid.get(start).copied().unwrap_or(budget),
+                dx,
+                mean,
+                half_width: half,
+                seeds: g.seeds.len(),
+            });
+            if !g.switch_steps.is_empty() {
+                let mean_step = g.switch_steps.iter().sum::<f64>() / g.switch_steps.len() as f64;
+                step_markers.push((mean_step, g.color));
+            }
+        }
+        fig3.push(Panel {
+            title: format!("{env} (moving mean over {window} episodes)"),
+            x_desc: "environment steps".into(),
+            y_desc: "episode return".into(),
+            bands,
+            markers: step_markers,
             zero_line: false,
         });
         // Figure 2 and the summary, against the baseline.
@@ -335,6 +416,7 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
                     label: format!("{label} - {}", opts.baseline),
                     color: g.color,
                     x0: 1.0,
+                    dx: 1.0,
                     mean,
                     half_width: half,
                     seeds: g.seeds.len(),
@@ -379,6 +461,19 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
         )?;
         files.extend([stem2.with_extension("png"), stem2.with_extension("svg")]);
     }
+    let stem3 = opts.out.join("figure3");
+    figure(
+        &stem3,
+        &format!(
+            "{}: mean return over seeds, against environment steps",
+            manifest.name
+        ),
+        &format!(
+            "Figure 1 against environment steps (both learners' for dpd): at each of {STEP_POINTS} points, each run's moving mean (W = {windows} episodes) at its latest finished episode; shaded: 95% Student-t interval across seeds. Dashed: the mean step of the advisor switch."
+        ),
+        &fig3,
+    )?;
+    files.extend([stem3.with_extension("png"), stem3.with_extension("svg")]);
     for (name, text) in [
         ("summary.md", &md),
         ("summary.csv", &csv),
@@ -402,11 +497,13 @@ mod tests {
         Group {
             color: 0,
             switches: vec![],
+            switch_steps: vec![],
             seeds: seeds
                 .iter()
                 .map(|r| SeedRun {
                     returns: r.to_vec(),
                     learners: vec![0; r.len()],
+                    steps: (1..=r.len() as u64).map(|k| 10 * k).collect(),
                 })
                 .collect(),
         }
@@ -434,6 +531,7 @@ mod tests {
         let run = SeedRun {
             returns: vec![1.0, 10.0, 3.0, 0.0, 0.0],
             learners: vec![0, 1, 0, 1, 1],
+            steps: vec![5, 9, 12, 20, 30],
         };
         assert_eq!(run.smoothed(1), [1.0, 10.0, 10.0, 3.0, 3.0]);
         // Window 2 for learner 1: 10, 5, 0.
@@ -442,5 +540,18 @@ mod tests {
         // learner 0 has [1] -> 1, learner 1 has [10] -> 10.
         let (fin, auc) = run.final_and_auc(2);
         assert!((fin - 10.0 / 3.0).abs() < 1e-12 && auc == 10.0);
+    }
+
+    #[test]
+    fn the_steps_axis_holds_the_latest_finished_episode() {
+        // Episodes end at steps 5, 9, 12, 20, 30; window 1 (better learner: 1, 10, 10, 3, 3).
+        let run = SeedRun {
+            returns: vec![1.0, 10.0, 3.0, 0.0, 0.0],
+            learners: vec![0, 1, 0, 1, 1],
+            steps: vec![5, 9, 12, 20, 30],
+        };
+        let at = run.smoothed_at_steps(1, &[4.0, 5.0, 11.0, 19.0, 20.0, 40.0]);
+        assert!(at[0].is_nan());
+        assert_eq!(&at[1..], [1.0, 10.0, 10.0, 3.0, 3.0]);
     }
 }

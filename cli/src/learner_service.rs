@@ -545,7 +545,7 @@ fn split_batches(
         ));
     }
     let b = r.batch_size as usize;
-    if b == 0 || r.q.len() % b != 0 {
+    if b == 0 || !r.q.len().is_multiple_of(b) {
         return Err(format!("{} states do not make batches of {b}", r.q.len()));
     }
     (0..r.q.len() / b)

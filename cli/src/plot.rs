@@ -135,8 +135,9 @@ pub struct Band {
     pub label: String,
     /// Index into the palette, so that one method has one colour in every figure.
     pub color: usize,
-    /// x of the first point (the points are 1 apart).
+    /// x of the first point; the points are `dx` apart.
     pub x0: f64,
+    pub dx: f64,
     pub mean: Vec<f64>,
     pub half_width: Vec<f64>,
     pub seeds: usize,
@@ -242,7 +243,7 @@ where
         let x_max = panel
             .bands
             .iter()
-            .map(|b| b.x0 + b.mean.len() as f64 - 1.0)
+            .map(|b| b.x0 + (b.mean.len() as f64 - 1.0) * b.dx)
             .fold(1.0, f64::max);
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 18))
@@ -267,7 +268,7 @@ where
         }
         for b in &panel.bands {
             let c = color(b.color);
-            let x = |i: usize| b.x0 + i as f64;
+            let x = |i: usize| b.x0 + i as f64 * b.dx;
             let upper = b
                 .mean
                 .iter()
@@ -382,6 +383,7 @@ mod figure_tests {
             label: label.into(),
             color: c,
             x0: 1.0,
+            dx: 1.0,
             mean: vec![-3.0, -2.0, -1.0],
             half_width: vec![1.0, f64::NAN, 0.5],
             seeds: 2,

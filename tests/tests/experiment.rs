@@ -152,6 +152,8 @@ fn a_grid_runs_resumes_and_plots() {
         "figure1.svg",
         "figure2.png",
         "figure2.svg",
+        "figure3.png",
+        "figure3.svg",
         "summary.md",
         "summary.csv",
     ] {
