@@ -153,10 +153,13 @@ type Groups = BTreeMap<String, BTreeMap<String, Group>>;
 
 fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
     let manifest = Manifest::load(dir)?;
-    let mut labels: Vec<&str> = Vec::new();
+    // Colours by a label's place among its environment's labels (in the spec's order), so
+    // that the few curves of one panel never share a colour.
+    let mut labels: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
     for r in &manifest.runs {
-        if !labels.contains(&r.run.label.as_str()) {
-            labels.push(&r.run.label);
+        let env_labels = labels.entry(&r.run.env).or_default();
+        if !env_labels.contains(&r.run.label.as_str()) {
+            env_labels.push(&r.run.label);
         }
     }
     let mut envs: Groups = BTreeMap::new();
@@ -170,7 +173,7 @@ fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
         if rows.is_empty() {
             continue;
         }
-        let color = labels
+        let color = labels[r.run.env.as_str()]
             .iter()
             .position(|l| *l == r.run.label)
             .expect("label listed");
