@@ -45,6 +45,46 @@ pub fn merge(rows: [Vec<EpisodeRow>; 2], budgets: [u64; 2]) -> Vec<EpisodeRow> {
     all
 }
 
+/// Both learners' episodes on one timeline when they ran as separate processes (the cluster),
+/// in wall-time order: a row's step adds the partner's step at its latest episode ended by
+/// then (which undercounts the partner by at most its episode in progress).
+pub fn merge_by_wall(rows: [Vec<EpisodeRow>; 2]) -> Vec<EpisodeRow> {
+    let mut all: Vec<EpisodeRow> = Vec::new();
+    for k in 0..2 {
+        let partner = &rows[1 - k];
+        for r in &rows[k] {
+            let ended = partner.partition_point(|p| p.wall_s <= r.wall_s);
+            let mut r = r.clone();
+            r.step += ended.checked_sub(1).map_or(0, |i| partner[i].step);
+            r.learner = k as u32;
+            all.push(r);
+        }
+    }
+    all.sort_by(|a, b| a.wall_s.total_cmp(&b.wall_s));
+    for (i, r) in all.iter_mut().enumerate() {
+        r.episode = i as u64;
+    }
+    all
+}
+
+/// The run's summary from its two learners': counts add up, the last-10 return is the better
+/// learner's.
+pub fn combine(learners: Vec<TrainSummary>) -> TrainSummary {
+    TrainSummary {
+        episodes: learners.iter().map(|l| l.episodes).sum(),
+        env_steps: learners.iter().map(|l| l.env_steps).sum(),
+        updates: learners.iter().map(|l| l.updates).sum(),
+        last10_mean_return: learners
+            .iter()
+            .map(|l| l.last10_mean_return)
+            .fold(f64::NEG_INFINITY, f64::max),
+        wall_s: learners.iter().map(|l| l.wall_s).fold(0.0, f64::max),
+        // Both learners step in the same wall time: their rates add up.
+        steps_per_sec: learners.iter().map(|l| l.steps_per_sec).sum::<f64>(),
+        learners,
+    }
+}
+
 pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     std::fs::create_dir_all(&opts.out)?;
     selftransfer_policy::io::write_atomic(&opts.out.join("config.toml"), cfg.to_toml().as_bytes())?;
@@ -130,21 +170,7 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
         &opts.out,
         &format!("{} / dpd (both learners) / seed {}", cfg.env, cfg.seed),
     )?;
-    let wall_s = learners.iter().map(|l| l.wall_s).fold(0.0, f64::max);
-    let env_steps = learners.iter().map(|l| l.env_steps).sum();
-    Ok(TrainSummary {
-        episodes: learners.iter().map(|l| l.episodes).sum(),
-        env_steps,
-        updates: learners.iter().map(|l| l.updates).sum(),
-        last10_mean_return: learners
-            .iter()
-            .map(|l| l.last10_mean_return)
-            .fold(f64::NEG_INFINITY, f64::max),
-        wall_s,
-        // Both learners step in turn in the same wall time: their rates add up.
-        steps_per_sec: learners.iter().map(|l| l.steps_per_sec).sum::<f64>(),
-        learners,
-    })
+    Ok(combine(learners))
 }
 
 #[cfg(test)]
@@ -163,6 +189,20 @@ mod tests {
             advisor_version: 0,
             learner: 0,
         }
+    }
+
+    #[test]
+    fn the_cluster_timeline_follows_wall_time() {
+        let at = |step, wall_s| EpisodeRow {
+            wall_s,
+            ..row(step, 0.0)
+        };
+        // Learner 0 ends episodes at steps 5 and 9 (wall 1.0, 3.0), learner 1 at 4 and 8
+        // (wall 2.0, 4.0): 0@5 -> 5 (partner has none), 1@4 -> 4+5 = 9, 0@9 -> 9+4 = 13,
+        // 1@8 -> 8+9 = 17.
+        let m = merge_by_wall([vec![at(5, 1.0), at(9, 3.0)], vec![at(4, 2.0), at(8, 4.0)]]);
+        let got: Vec<_> = m.iter().map(|r| (r.episode, r.learner, r.step)).collect();
+        assert_eq!(got, [(0, 0, 5), (1, 1, 9), (2, 0, 13), (3, 1, 17)]);
     }
 
     #[test]

@@ -594,7 +594,8 @@ async fn partner_fetcher(
                 }
             }
             Err(status) => {
-                if failures == 0 || failures.is_power_of_two() {
+                // (quiet for the first second or so: the partner may still be starting)
+                if failures >= 4 && failures.is_power_of_two() {
                     tracing::warn!(%addr, failures, "partner learner: {}", status.message());
                 }
                 failures += 1;

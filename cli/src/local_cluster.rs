@@ -1,6 +1,7 @@
 //! `selftransfer cluster`: the distributed system on one machine in one command. It starts the
 //! advisor service (for the Self-Transfer methods), the learner service and a pool of actor
-//! processes on loopback ports, runs one training run to its end and stops them. It takes
+//! processes on loopback ports, runs one training run to its end and stops them (for dpd: two
+//! learners that name each other, each with its own actors, and no advisor). It takes
 //! `train`'s flags and leaves the same run folder (plus each process's log), so the experiment
 //! runner can put cluster runs beside embedded ones (`command = "cluster"` in a spec).
 
@@ -122,11 +123,6 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
         }
         None => (TrainConfig::resolve(&args.train)?, args.out.clone()),
     };
-    if cfg.method == crate::config::Method::Dpd {
-        bail!(
-            "`cluster` runs one learner; for dpd start two learners that name each other (docs/API.md)"
-        );
-    }
     if args.pool.actors == 0 || args.pool.envs_per_actor == 0 {
         bail!("--actors and --envs-per-actor must be at least 1");
     }
@@ -134,6 +130,9 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
     // The learner reads the resolved configuration from a file, so that it is exactly this one.
     let resolved = out.join("cluster-train.toml");
     selftransfer_policy::io::write_atomic(&resolved, cfg.to_toml().as_bytes())?;
+    if cfg.method == crate::config::Method::Dpd {
+        return dpd_cluster(&args, &cfg, &out, &resolved);
+    }
     let s = |x: &str| x.to_owned();
     let mut processes = Processes::default();
 
@@ -179,22 +178,15 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
     processes.children.push((s("learner"), child));
     let learner_addr = listening_addr(&learner_lines, "learner", &log)?;
 
-    for k in 0..args.pool.actors {
-        let mut actor_args = vec![
-            s("actor"),
-            s("--learner"),
-            learner_addr.clone(),
-            s("--envs"),
-            args.pool.envs_per_actor.to_string(),
-            s("--name"),
-            format!("actor-{k}"),
-        ];
-        if let Some((addr, _)) = &advisor_addr {
-            actor_args.extend([s("--advisor"), addr.clone()]);
-        }
-        let (child, _) = spawn(&actor_args, &out.join(format!("actor-{k}.log")))?;
-        processes.children.push((format!("actor-{k}"), child));
-    }
+    let advisor = advisor_addr.as_ref().map(|(a, _)| a.as_str());
+    start_actors(
+        &mut processes,
+        &args.pool,
+        &learner_addr,
+        advisor,
+        "actor-",
+        &out,
+    )?;
 
     let bar = crate::train::steps_bar(cfg.steps, !args.json);
     let mut last_status = None;
@@ -260,6 +252,155 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
         "dropped_transitions": last_status.as_ref().map(|s| s.dropped_transitions),
         "duplicate_batches": last_status.as_ref().map(|s| s.duplicate_batches),
         "mean_policy_lag": last_status.as_ref().map(|s| s.mean_policy_lag),
+    });
+    Ok(summary)
+}
+
+/// Starts one learner's actor pool.
+fn start_actors(
+    processes: &mut Processes,
+    pool: &PoolArgs,
+    learner_addr: &str,
+    advisor_addr: Option<&str>,
+    prefix: &str,
+    out: &Path,
+) -> Result<()> {
+    for k in 0..pool.actors {
+        let name = format!("{prefix}{k}");
+        let mut actor_args = vec![
+            "actor".to_owned(),
+            "--learner".into(),
+            learner_addr.to_owned(),
+            "--envs".into(),
+            pool.envs_per_actor.to_string(),
+            "--name".into(),
+            name.clone(),
+        ];
+        if let Some(addr) = advisor_addr {
+            actor_args.extend(["--advisor".into(), addr.to_owned()]);
+        }
+        let (child, _) = spawn(&actor_args, &out.join(format!("{name}.log")))?;
+        processes.children.push((name, child));
+    }
+    Ok(())
+}
+
+/// A free loopback port (the partner of each dpd learner must be known before it starts).
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// Method dpd: two learner processes (`learner-0/`, `learner-1/` of the run folder, as in the
+/// embedded run) that feed each other's distillation, each with `--actors` actors.
+fn dpd_cluster(
+    args: &ClusterArgs,
+    cfg: &TrainConfig,
+    out: &Path,
+    resolved: &Path,
+) -> Result<serde_json::Value> {
+    use crate::metrics::{CsvLog, EpisodeRow, read_rows};
+    let ports = [free_port()?, free_port()?];
+    let mut processes = Processes::default();
+    let mut lines = Vec::new();
+    let mut addrs = Vec::new();
+    for k in 0..2 {
+        let dir = out.join(format!("learner-{k}"));
+        let mut learner_args: Vec<String> = vec![
+            "learner".into(),
+            "--listen".into(),
+            format!("127.0.0.1:{}", ports[k]),
+            "--dpd-learner".into(),
+            k.to_string(),
+            "--dpd-partner".into(),
+            format!("127.0.0.1:{}", ports[1 - k]),
+            "--out".into(),
+            dir.display().to_string(),
+        ];
+        match &args.resume {
+            Some(_) => {
+                learner_args.extend(["--resume".into(), "--steps".into(), cfg.steps.to_string()])
+            }
+            None => learner_args.extend(["--config".into(), resolved.display().to_string()]),
+        }
+        let log = out.join(format!("learner-{k}.log"));
+        let (child, learner_lines) = spawn(&learner_args, &log)?;
+        processes.children.push((format!("learner-{k}"), child));
+        addrs.push(listening_addr(&learner_lines, "learner", &log)?);
+        lines.push(learner_lines);
+    }
+    for (k, addr) in addrs.iter().enumerate() {
+        start_actors(
+            &mut processes,
+            &args.pool,
+            addr,
+            None,
+            &format!("actor-{k}-"),
+            out,
+        )?;
+    }
+    let bar = crate::train::steps_bar(cfg.steps, !args.json);
+    let mut summaries: [Option<crate::train::TrainSummary>; 2] = [None, None];
+    while summaries.iter().any(Option::is_none) {
+        for k in 0..2 {
+            if summaries[k].is_some() {
+                continue;
+            }
+            match lines[k].recv_timeout(Duration::from_millis(500)) {
+                Ok(line) => {
+                    if let Ok(s) = serde_json::from_str::<crate::train::TrainSummary>(&line) {
+                        summaries[k] = Some(s);
+                    }
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => bail!(
+                    "learner {k} exited before the run finished; see {}/learner-{k}.log",
+                    out.display()
+                ),
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+            }
+        }
+        let statuses: Vec<_> = addrs
+            .iter()
+            .filter_map(|a| crate::probe::learner_status(a, 2.0).ok())
+            .collect();
+        bar.set_position(statuses.iter().map(|s| s.env_steps).sum());
+        bar.set_message(format!(
+            "distillation steps {} (skipped {})",
+            statuses.iter().map(|s| s.distill_steps).sum::<u64>(),
+            statuses.iter().map(|s| s.distill_skipped).sum::<u64>()
+        ));
+    }
+    bar.finish();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    for (name, child) in &mut processes.children {
+        while name.starts_with("actor")
+            && Instant::now() < deadline
+            && matches!(child.try_wait(), Ok(None))
+        {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    processes.stop();
+    // The combined log, as the embedded dpd run writes it (here on the wall-time timeline).
+    let rows = |k: usize| read_rows::<EpisodeRow>(&out.join(format!("learner-{k}/metrics.csv")));
+    let merged = crate::dpd::merge_by_wall([rows(0)?, rows(1)?]);
+    let merged_path = out.join("metrics.csv");
+    let _ = std::fs::remove_file(&merged_path);
+    let mut combined = CsvLog::<EpisodeRow>::open(&merged_path, None)?;
+    for r in &merged {
+        combined.write(r)?;
+    }
+    drop(combined);
+    crate::train::plot_run(
+        out,
+        &format!("{} / dpd in the cluster / seed {}", cfg.env, cfg.seed),
+    )?;
+    let learners = summaries.into_iter().flatten().collect();
+    let mut summary = serde_json::to_value(crate::dpd::combine(learners))?;
+    summary["cluster"] = serde_json::json!({
+        "actors_per_learner": args.pool.actors,
+        "envs_per_actor": args.pool.envs_per_actor,
     });
     Ok(summary)
 }

@@ -26,7 +26,7 @@ struct LoopState {
 }
 
 /// Summary of a finished run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainSummary {
     pub episodes: u64,
     pub env_steps: u64,
@@ -36,7 +36,7 @@ pub struct TrainSummary {
     pub steps_per_sec: f64,
     /// Dual Policy Distillation: each learner's own numbers (the fields above are both
     /// learners together, with the better learner's last-10 return).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub learners: Vec<TrainSummary>,
 }
 

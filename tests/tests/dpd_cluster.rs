@@ -206,3 +206,61 @@ async fn two_learners_distil_from_each_other_and_survive_a_partner_restart() {
     }
     drop(l0);
 }
+
+/// `selftransfer cluster --method dpd`: both learners and their actors for one run; the run
+/// folder holds each learner's folder and the combined timeline, as the embedded run's does.
+#[test]
+fn the_cluster_command_runs_dpd_with_two_learners() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let summary = selftransfer_e2e::stdout_json(&selftransfer_e2e::run_ok(&[
+        "cluster",
+        "--env",
+        "pendulum",
+        "--method",
+        "dpd",
+        "--preset",
+        "sb3",
+        "--steps",
+        "1600",
+        "--hidden",
+        "32,32",
+        "--batch-size",
+        "64",
+        "--dpd-batch-size",
+        "64",
+        "--threads",
+        "1",
+        "--actors",
+        "1",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert_eq!(
+        summary["learners"].as_array().unwrap().len(),
+        2,
+        "{summary}"
+    );
+    assert!(summary["env_steps"].as_u64().unwrap() >= 1600, "{summary}");
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (step, learner) = (col("step"), col("learner"));
+    let rows: Vec<Vec<&str>> = metrics
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    // Both learners' episodes (800 steps of 200-step episodes each), on one timeline whose
+    // step counts both learners and never goes back.
+    assert_eq!(rows.len(), 8, "{metrics}");
+    assert!(rows.iter().any(|r| r[learner] == "0") && rows.iter().any(|r| r[learner] == "1"));
+    let steps: Vec<u64> = rows.iter().map(|r| r[step].parse().unwrap()).collect();
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+    assert!(*steps.last().unwrap() > 800, "{steps:?}");
+    for k in 0..2 {
+        assert!(out.join(format!("learner-{k}/checkpoints")).is_dir());
+        assert!(out.join(format!("actor-{k}-0.log")).is_file());
+    }
+}
