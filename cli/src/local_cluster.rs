@@ -342,6 +342,7 @@ fn dpd_cluster(
     }
     let bar = crate::train::steps_bar(cfg.steps, !args.json);
     let mut summaries: [Option<crate::train::TrainSummary>; 2] = [None, None];
+    let mut last_statuses = [None, None];
     while summaries.iter().any(Option::is_none) {
         for k in 0..2 {
             if summaries[k].is_some() {
@@ -360,10 +361,12 @@ fn dpd_cluster(
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
             }
         }
-        let statuses: Vec<_> = addrs
-            .iter()
-            .filter_map(|a| crate::probe::learner_status(a, 2.0).ok())
-            .collect();
+        for (k, addr) in addrs.iter().enumerate() {
+            if let Ok(s) = crate::probe::learner_status(addr, 2.0) {
+                last_statuses[k] = Some(s);
+            }
+        }
+        let statuses: Vec<_> = last_statuses.iter().flatten().collect();
         bar.set_position(statuses.iter().map(|s| s.env_steps).sum());
         bar.set_message(format!(
             "distillation steps {} (skipped {})",
@@ -398,9 +401,18 @@ fn dpd_cluster(
     )?;
     let learners = summaries.into_iter().flatten().collect();
     let mut summary = serde_json::to_value(crate::dpd::combine(learners))?;
+    let per_learner = |f: fn(&selftransfer_proto::v1::StatusResponse) -> u64| {
+        last_statuses
+            .iter()
+            .map(|s| s.as_ref().map(f))
+            .collect::<Vec<_>>()
+    };
     summary["cluster"] = serde_json::json!({
         "actors_per_learner": args.pool.actors,
         "envs_per_actor": args.pool.envs_per_actor,
+        // From each learner's last status before its end (a few updates short of the final).
+        "distill_steps": per_learner(|s| s.distill_steps),
+        "distill_skipped": per_learner(|s| s.distill_skipped),
     });
     Ok(summary)
 }
