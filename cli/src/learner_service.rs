@@ -169,7 +169,12 @@ struct Core {
     lag_count: u64,
     last_return: f64,
     dpd: Option<Partnership>,
+    /// When each actor's latest batch arrived at the server (shared with the handlers), so that
+    /// an actor whose batch waits in the queue behind a long update is not taken for dead.
+    heartbeats: Heartbeats,
 }
+
+type Heartbeats = Arc<std::sync::Mutex<HashMap<String, Instant>>>;
 
 impl Core {
     fn phase(&self) -> pb::ActPhase {
@@ -196,6 +201,9 @@ impl Core {
             rand::random::<u32>()
         );
         tracing::info!(%run_id, "actor registered");
+        if let Ok(mut beats) = self.heartbeats.lock() {
+            beats.insert(run_id.clone(), Instant::now());
+        }
         self.actors.insert(
             run_id.clone(),
             ActorState {
@@ -438,13 +446,20 @@ impl Core {
     /// Drops the unfinished episodes of actors that went silent.
     fn reap(&mut self) {
         let timeout = self.actor_timeout;
+        let Ok(mut beats) = self.heartbeats.lock() else {
+            return;
+        };
         let mut dead = Vec::new();
         for (id, actor) in &self.actors {
-            if actor.last_seen.elapsed() > timeout {
+            let heard = beats
+                .get(id)
+                .map_or(actor.last_seen, |&t| t.max(actor.last_seen));
+            if heard.elapsed() > timeout {
                 dead.push(id.clone());
             }
         }
         for id in dead {
+            beats.remove(&id);
             if let Some(actor) = self.actors.remove(&id) {
                 let lost: usize = actor.episodes.values().map(StagedEpisode::len).sum();
                 self.dropped += lost as u64;
@@ -611,6 +626,7 @@ struct LearnerServer {
     commands: mpsc::Sender<Command>,
     /// Method dpd: the partner's calls (`None`: this learner does not distil).
     distill: Option<mpsc::Sender<DistillRequest>>,
+    heartbeats: Heartbeats,
     weights: watch::Receiver<(u64, Vec<u8>)>,
     /// Required from actors when set.
     actor_token: Option<Arc<String>>,
@@ -667,6 +683,12 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
     ) -> Result<Response<pb::TransitionAck>, Status> {
         self.authorize(&request)?;
         let batch = request.into_inner();
+        // Only registered actors have a heartbeat; unknown run ids add nothing here.
+        if let Ok(mut beats) = self.heartbeats.lock()
+            && let Some(t) = beats.get_mut(&batch.run_id)
+        {
+            *t = Instant::now();
+        }
         self.ask(|reply| Command::Batch {
             batch: Box::new(batch),
             reply,
@@ -831,6 +853,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         progress: false,
     };
     let trainer = Trainer::open(&cfg, &opts)?;
+    let heartbeats = Heartbeats::default();
     let (distill_tx, distill_rx) = mpsc::channel();
     let (fetched_tx, fetched_rx) = tokio::sync::mpsc::channel(2);
     let (weights_tx, weights_rx) = watch::channel((0u64, Vec::new()));
@@ -861,6 +884,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
             skipped: 0,
             partner_env_steps: 0,
         }),
+        heartbeats: heartbeats.clone(),
     };
     core.publish()?;
     if core.advisor_version() > 0 {
@@ -908,6 +932,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         let service = LearnerServer {
             commands: commands_tx,
             distill: dpd.then_some(distill_tx),
+            heartbeats,
             weights: weights_rx,
             actor_token: actor_token.map(Arc::new),
         };
