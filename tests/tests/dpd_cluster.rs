@@ -38,8 +38,9 @@ fn learner(k: u32, port: u16, partner: u16, out: &Path, extra: &[&str]) -> Servi
         "sb3",
         "--seed",
         "3",
+        // Long enough that learner 0 is still training when learner 1 is back from its restart.
         "--steps",
-        "4000",
+        "16000",
         "--hidden",
         "32,32",
         "--batch-size",
@@ -191,7 +192,7 @@ async fn two_learners_distil_from_each_other_and_survive_a_partner_restart() {
     })
     .await;
 
-    // Both finish their halves of --steps (2,000 each) and write their run folders.
+    // Both finish their halves of --steps (8,000 each) and write their run folders.
     for port in [p0, p1] {
         wait_for(port, "the run to finish", |s| {
             s.phase == pb::ActPhase::Done as i32
@@ -202,7 +203,7 @@ async fn two_learners_distil_from_each_other_and_survive_a_partner_restart() {
         let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         assert!(metrics.lines().count() > 5, "{metrics}");
         let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
-        assert!(config.contains("steps = 2000"), "{config}");
+        assert!(config.contains("steps = 8000"), "{config}");
     }
     drop(l0);
 }
