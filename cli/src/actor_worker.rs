@@ -49,6 +49,14 @@ pub struct ActorArgs {
 /// The `authorization` header value of the actor token, parsed once.
 pub type Bearer = tonic::metadata::MetadataValue<tonic::metadata::Ascii>;
 
+/// The header value of an actor token (`None` passes through).
+pub fn bearer(token: Option<String>) -> Result<Option<Bearer>> {
+    token
+        .map(|t| format!("Bearer {t}").parse())
+        .transpose()
+        .context("the actor token is not a valid header value")
+}
+
 /// A request carrying the actor token, when there is one.
 pub fn authed<T>(message: T, token: Option<&Bearer>) -> tonic::Request<T> {
     let mut request = tonic::Request::new(message);
@@ -72,14 +80,11 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let token: Option<Bearer> = crate::serve::read_token(
+    let token = bearer(crate::serve::read_token(
         args.actor_token_file.as_ref(),
         "SELFTRANSFER_ACTOR_TOKEN",
         "actor",
-    )?
-    .map(|t| format!("Bearer {t}").parse())
-    .transpose()
-    .context("the actor token is not a valid header value")?;
+    )?)?;
     let metrics = Arc::new(ActorMetrics::default());
     if let Some(addr) = args.metrics_listen {
         let m = metrics.clone();

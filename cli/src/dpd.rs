@@ -67,6 +67,17 @@ pub fn merge_by_wall(rows: [Vec<EpisodeRow>; 2]) -> Vec<EpisodeRow> {
     all
 }
 
+/// Writes the run folder's combined `metrics.csv` afresh from `rows`; the log stays open for
+/// the episodes still to come.
+pub fn rewrite_combined(path: &std::path::Path, rows: &[EpisodeRow]) -> Result<CsvLog<EpisodeRow>> {
+    let _ = std::fs::remove_file(path);
+    let mut combined = CsvLog::<EpisodeRow>::open(path, None)?;
+    for r in rows {
+        combined.write(r)?;
+    }
+    Ok(combined)
+}
+
 /// The run's summary from its two learners': counts add up, the last-10 return is the better
 /// learner's.
 pub fn combine(learners: Vec<TrainSummary>) -> TrainSummary {
@@ -105,11 +116,7 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     let merged_path = opts.out.join("metrics.csv");
     let rows = |k: usize| read_rows::<EpisodeRow>(&trainers[k].out.join("metrics.csv"));
     let merged = merge([rows(0)?, rows(1)?], budgets);
-    let _ = std::fs::remove_file(&merged_path);
-    let mut combined = CsvLog::<EpisodeRow>::open(&merged_path, None)?;
-    for r in &merged {
-        combined.write(r)?;
-    }
+    let mut combined = rewrite_combined(&merged_path, &merged)?;
     let mut episodes = merged.len() as u64;
 
     let mut workers = [Worker::new(&trainers[0])?, Worker::new(&trainers[1])?];

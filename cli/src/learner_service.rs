@@ -565,12 +565,13 @@ fn split_batches(
     }
     (0..r.q.len() / b)
         .map(|k| {
-            let rows =
-                |v: &[f32], d: usize| v.get(k * b * d..(k + 1) * b * d).unwrap_or(&[]).to_vec();
+            // Batch k's rows of a field with d values per state (short fields give short rows,
+            // which from_rows refuses).
+            let rows = |d: usize| k * b * d..(k + 1) * b * d;
             TeacherBatch::from_rows(
-                &rows(&r.obs, obs_dim),
-                &rows(&r.actions, act_dim),
-                &rows(&r.q, 1),
+                r.obs.get(rows(obs_dim)).unwrap_or(&[]),
+                r.actions.get(rows(act_dim)).unwrap_or(&[]),
+                r.q.get(rows(1)).unwrap_or(&[]),
                 obs_dim,
                 act_dim,
                 tch::Device::Cpu,
@@ -904,11 +905,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
             tokio::spawn(advisor_pusher(addr, token, push_rx));
         }
         if let Some(partner) = args.dpd_partner.clone() {
-            let bearer = actor_token
-                .as_ref()
-                .map(|t| format!("Bearer {t}").parse())
-                .transpose()
-                .context("the actor token is not a valid header value")?;
+            let bearer = crate::actor_worker::bearer(actor_token.clone())?;
             let request = pb::DistillBatchesRequest {
                 batch_size: cfg.dpd.batch_size as u32,
                 batches: args

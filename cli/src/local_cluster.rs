@@ -50,6 +50,21 @@ struct Processes {
 }
 
 impl Processes {
+    /// At the run's end: the actors see the Done phase and leave by themselves (given up to
+    /// 10 s); then everything is stopped.
+    fn finish(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        for (name, child) in &mut self.children {
+            while name.starts_with("actor")
+                && Instant::now() < deadline
+                && matches!(child.try_wait(), Ok(None))
+            {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+        self.stop();
+    }
+
     fn stop(&mut self) {
         for (_, child) in &mut self.children {
             // SIGTERM first: the services shut down cleanly (their logs end properly).
@@ -230,17 +245,7 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
         }
     };
     bar.finish();
-    // The actors see the Done phase and leave by themselves; the rest is stopped.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    for (name, child) in &mut processes.children {
-        while name.starts_with("actor")
-            && Instant::now() < deadline
-            && matches!(child.try_wait(), Ok(None))
-        {
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-    processes.stop();
+    processes.finish();
     if let Some((_, token)) = advisor_addr {
         let _ = std::fs::remove_file(token);
     }
@@ -300,7 +305,7 @@ fn dpd_cluster(
     out: &Path,
     resolved: &Path,
 ) -> Result<serde_json::Value> {
-    use crate::metrics::{CsvLog, EpisodeRow, read_rows};
+    use crate::metrics::{EpisodeRow, read_rows};
     let ports = [free_port()?, free_port()?];
     let mut processes = Processes::default();
     let mut lines = Vec::new();
@@ -375,26 +380,14 @@ fn dpd_cluster(
         ));
     }
     bar.finish();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    for (name, child) in &mut processes.children {
-        while name.starts_with("actor")
-            && Instant::now() < deadline
-            && matches!(child.try_wait(), Ok(None))
-        {
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-    processes.stop();
+    processes.finish();
     // The combined log, as the embedded dpd run writes it (here on the wall-time timeline).
     let rows = |k: usize| read_rows::<EpisodeRow>(&out.join(format!("learner-{k}/metrics.csv")));
     let merged = crate::dpd::merge_by_wall([rows(0)?, rows(1)?]);
-    let merged_path = out.join("metrics.csv");
-    let _ = std::fs::remove_file(&merged_path);
-    let mut combined = CsvLog::<EpisodeRow>::open(&merged_path, None)?;
-    for r in &merged {
-        combined.write(r)?;
-    }
-    drop(combined);
+    drop(crate::dpd::rewrite_combined(
+        &out.join("metrics.csv"),
+        &merged,
+    )?);
     crate::train::plot_run(
         out,
         &format!("{} / dpd in the cluster / seed {}", cfg.env, cfg.seed),
