@@ -140,3 +140,48 @@ impl Drop for KillOnDrop {
         self.kill();
     }
 }
+
+/// A free loopback port (for a service whose address another must know before it starts).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The learner service's `Status` on a loopback port (`None` while it does not answer).
+pub async fn learner_status(port: u16) -> Option<selftransfer_proto::v1::StatusResponse> {
+    use selftransfer_proto::v1 as pb;
+    let mut c = pb::learner_service_client::LearnerServiceClient::connect(format!(
+        "http://127.0.0.1:{port}"
+    ))
+    .await
+    .ok()?;
+    c.status(pb::StatusRequest {})
+        .await
+        .ok()
+        .map(|r| r.into_inner())
+}
+
+/// Polls the learner's status until `done` holds (panics with the last status after
+/// `timeout`).
+pub async fn wait_for_status(
+    port: u16,
+    what: &str,
+    timeout: std::time::Duration,
+    done: impl Fn(&selftransfer_proto::v1::StatusResponse) -> bool,
+) -> selftransfer_proto::v1::StatusResponse {
+    let start = std::time::Instant::now();
+    let mut last = None;
+    while start.elapsed() < timeout {
+        if let Some(s) = learner_status(port).await {
+            if done(&s) {
+                return s;
+            }
+            last = Some(s);
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    }
+    panic!("timed out waiting for {what}; last status {last:?}");
+}

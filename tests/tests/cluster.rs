@@ -5,19 +5,11 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use selftransfer_e2e::{KillOnDrop, Service};
+use selftransfer_e2e::{KillOnDrop, Service, free_port, learner_status as status};
 use selftransfer_proto::v1 as pb;
 use selftransfer_proto::v1::advisor_service_client::AdvisorServiceClient;
 use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn advisor(port: u16, token: &Path) -> Service {
     Service::start(&[
@@ -106,34 +98,13 @@ fn actor_with(
     KillOnDrop(child)
 }
 
-async fn status(port: u16) -> Option<pb::StatusResponse> {
-    let mut c = LearnerServiceClient::connect(format!("http://127.0.0.1:{port}"))
-        .await
-        .ok()?;
-    c.status(pb::StatusRequest {})
-        .await
-        .ok()
-        .map(|r| r.into_inner())
-}
-
 /// Polls the learner's status until `done` holds (panics with the last status after 120 s).
 async fn wait_for(
     port: u16,
     what: &str,
     done: impl Fn(&pb::StatusResponse) -> bool,
 ) -> pb::StatusResponse {
-    let start = Instant::now();
-    let mut last = None;
-    while start.elapsed() < Duration::from_secs(120) {
-        if let Some(s) = status(port).await {
-            if done(&s) {
-                return s;
-            }
-            last = Some(s);
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    panic!("timed out waiting for {what}; last status {last:?}");
+    selftransfer_e2e::wait_for_status(port, what, Duration::from_secs(120), done).await
 }
 
 async fn advisor_version(port: u16) -> Option<u64> {

@@ -4,20 +4,12 @@
 //! training (counting the updates it could not distil) and picks up again.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use selftransfer_e2e::{KillOnDrop, Service};
+use selftransfer_e2e::{KillOnDrop, Service, free_port, learner_status as status};
 use selftransfer_proto::v1 as pb;
 use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn learner(k: u32, port: u16, partner: u16, out: &Path, extra: &[&str]) -> Service {
     let (listen, partner) = (format!("127.0.0.1:{port}"), format!("127.0.0.1:{partner}"));
@@ -85,33 +77,13 @@ async fn client(port: u16) -> LearnerServiceClient<tonic::transport::Channel> {
         .max_decoding_message_size(64 << 20)
 }
 
-async fn status(port: u16) -> Option<pb::StatusResponse> {
-    let mut c = LearnerServiceClient::connect(format!("http://127.0.0.1:{port}"))
-        .await
-        .ok()?;
-    c.status(pb::StatusRequest {})
-        .await
-        .ok()
-        .map(|r| r.into_inner())
-}
-
+/// Polls the learner's status until `done` holds (panics with the last status after 180 s).
 async fn wait_for(
     port: u16,
     what: &str,
     done: impl Fn(&pb::StatusResponse) -> bool,
 ) -> pb::StatusResponse {
-    let start = Instant::now();
-    let mut last = None;
-    while start.elapsed() < Duration::from_secs(180) {
-        if let Some(s) = status(port).await {
-            if done(&s) {
-                return s;
-            }
-            last = Some(s);
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    panic!("timed out waiting for {what}; last status {last:?}");
+    selftransfer_e2e::wait_for_status(port, what, Duration::from_secs(180), done).await
 }
 
 async fn distill_batches(
