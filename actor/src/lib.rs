@@ -1,10 +1,13 @@
 //! The rollout worker's side of training: stepping an environment, choosing actions (random
 //! start phase, the learner's stochastic policy, or deterministic evaluation) and turning each
 //! step into a transition for whatever sink consumes it (the in-process learner or, in the
-//! cluster, the learner service).
+//! cluster, the learner service). `ActingLoop` is the one acting loop of both; the learner and
+//! the advisor reach it through the `LearnerLink` and `Advise` traits.
 
+mod acting;
 mod policy;
 mod rollout;
 
+pub use acting::{Acting, ActingLoop, AdviceQuery, Advise, LearnerLink, StepAdvice};
 pub use policy::{ActionChoice, ActionSelector, ActionSource, Decision};
 pub use rollout::{EpisodeEnd, EvalSummary, Rollout, StepRecord, episode_seed, evaluate};

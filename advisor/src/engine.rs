@@ -19,7 +19,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use selftransfer_policy::AdvisorPolicy;
 use selftransfer_policy::distribution::{mode_squashed, sample_squashed};
-use selftransfer_policy::intersection::{self, Scratch, Source, SquashedGaussian};
+use selftransfer_policy::intersection::{self, Scratch, Source, SquashedGaussian, state_rng};
 use tokio::sync::oneshot;
 
 use crate::metrics::Metrics;
@@ -340,14 +340,6 @@ impl Engine {
                 .collect()
         })
     }
-}
-
-/// A generator per state, derived from the job's seed, so answers do not depend on how jobs
-/// were batched or on which worker ran them.
-fn state_rng(seed: u64, state: usize) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(state as u64);
-    rng
 }
 
 /// Batches with at most this many states are answered on the engine thread itself.

@@ -102,17 +102,15 @@ pub fn count(name: &str, value: Option<u32>, limits: &Limits) -> Result<usize, S
 }
 
 pub fn method(value: i32, limits: &Limits) -> Result<Method, Status> {
-    match IntersectionMethod::try_from(value) {
-        Ok(IntersectionMethod::Unspecified) => Ok(limits.default_method),
-        Ok(IntersectionMethod::Sampled) => Ok(Method::Sampled),
-        Ok(IntersectionMethod::GaussianProduct) => Ok(Method::GaussianProduct),
-        Ok(IntersectionMethod::Min) => Ok(Method::Min),
-        Ok(IntersectionMethod::Ppr) => Ok(Method::Ppr),
-        Err(_) => Err(Status::invalid_argument(format!(
+    if value == IntersectionMethod::Unspecified as i32 {
+        return Ok(limits.default_method);
+    }
+    from_proto(value).ok_or_else(|| {
+        Status::invalid_argument(format!(
             "unknown intersection method {value}; known: 1 SAMPLED, 2 GAUSSIAN_PRODUCT, 3 MIN, 4 PPR \
              (0 is the server's default)"
-        ))),
-    }
+        ))
+    })
 }
 
 pub fn psi(value: Option<f64>, limits: &Limits) -> Result<f64, Status> {
@@ -123,6 +121,17 @@ pub fn psi(value: Option<f64>, limits: &Limits) -> Result<f64, Status> {
         )));
     }
     Ok(psi)
+}
+
+/// The method a proto value names (`None` for UNSPECIFIED or an unknown value).
+pub fn from_proto(value: i32) -> Option<Method> {
+    match IntersectionMethod::try_from(value).ok()? {
+        IntersectionMethod::Unspecified => None,
+        IntersectionMethod::Sampled => Some(Method::Sampled),
+        IntersectionMethod::GaussianProduct => Some(Method::GaussianProduct),
+        IntersectionMethod::Min => Some(Method::Min),
+        IntersectionMethod::Ppr => Some(Method::Ppr),
+    }
 }
 
 pub fn to_proto(method: Method) -> IntersectionMethod {

@@ -1,10 +1,12 @@
-//! `selftransfer actor`: a rollout worker. It steps K environments with the same `Rollout` and
-//! `ActionSelector` as the embedded `train`, follows the learner's weights, asks the advisor
-//! service to intersect its policy with the advisor's for all K states at once, and sends its
-//! transitions to the learner in numbered batches (re-sent with the same number until
-//! acknowledged, so a retry is never inserted twice). While the advisor is unreachable it acts
-//! with its own policy and counts those steps; it reconnects with backoff.
+//! `selftransfer actor`: a rollout worker. It steps K environments with the same `ActingLoop` as
+//! the embedded `train`, through the gRPC implementations of the loop's two traits:
+//! `RemoteLearner` follows the learner's weights and sends the transitions in numbered batches
+//! (re-sent with the same number until acknowledged, so a retry is never inserted twice);
+//! `RemoteAdvisor` asks the advisor service to intersect for all K states at once. While the
+//! advisor is unreachable the loop acts with the own policy and counts those steps; the worker
+//! reconnects with backoff.
 
+use std::cell::Cell;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -12,10 +14,13 @@ use anyhow::{Context, Result};
 use clap::Args;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use selftransfer_actor::{ActionChoice, ActionSelector, Rollout};
+use selftransfer_actor::{
+    Acting, ActingLoop, ActionChoice, ActionSource, AdviceQuery, Advise, LearnerLink, Rollout,
+    StepAdvice, StepRecord,
+};
 use selftransfer_advisor::AdvisorClient;
 use selftransfer_policy::GaussianActor;
-use selftransfer_policy::distribution::sample_squashed;
+use selftransfer_policy::intersection::Params;
 use selftransfer_proto::v1 as pb;
 use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
@@ -146,16 +151,19 @@ fn run_session(
         .name
         .clone();
     let advisor = match &args.advisor {
-        Some(addr) => Some(AdvisorClient::connect_lazy(addr)?.with_retry(
-            selftransfer_advisor::client::RetryPolicy {
-                attempts: 2,
-                ..Default::default()
-            },
-        )),
+        Some(addr) => Some(RemoteAdvisor {
+            client: AdvisorClient::connect_lazy(addr)?.with_retry(
+                selftransfer_advisor::client::RetryPolicy {
+                    attempts: 2,
+                    ..Default::default()
+                },
+            ),
+            runtime,
+            metrics,
+            unavailable_logged: Cell::new(false),
+        }),
         None => None,
     };
-    let intersection = pb::IntersectionMethod::try_from(reg.intersection)
-        .unwrap_or(pb::IntersectionMethod::Unspecified);
 
     // Weights follow the learner in the background.
     let latest: Latest = Arc::new(Mutex::new(None));
@@ -177,145 +185,200 @@ fn run_session(
         })
     };
 
-    let k = args.envs.max(1);
-    let mut rollouts: Vec<Rollout> = (0..k)
+    let rollouts: Vec<Rollout> = (0..args.envs.max(1))
         .map(|i| {
             selftransfer_envs::make(&env_name)
                 .map(|env| Rollout::new(env, reg.seed.wrapping_add(i as u64 * 7919), 0))
         })
         .collect::<Result<_, _>>()?;
-    let spec = rollouts[0].env().spec().clone();
-    let (obs_dim, act_dim) = (spec.obs_dim(), spec.act_dim());
-    let mut rng = ChaCha8Rng::seed_from_u64(reg.seed ^ 0x5eed);
-    let mut selector = ActionSelector::new(act_dim);
-    let mut policy: Option<(u64, GaussianActor)> = None;
-    let mut phase = pb::ActPhase::try_from(reg.phase).unwrap_or(pb::ActPhase::Random);
-    let mut batch = Batch {
-        sequence: 0,
-        b: pb::TransitionBatch {
-            run_id: reg.run_id.clone(),
-            ..Default::default()
+    let mut acting = ActingLoop::new(rollouts);
+    let mut link = RemoteLearner {
+        runtime,
+        client: learner,
+        token,
+        metrics,
+        weights_task: &weights_task,
+        latest,
+        policy: None,
+        phase: pb::ActPhase::try_from(reg.phase).unwrap_or(pb::ActPhase::Random),
+        intersection: selftransfer_advisor::validate::from_proto(reg.intersection).map(|method| {
+            Params {
+                method,
+                candidates: reg.candidates as usize,
+                psi: reg.psi,
+            }
+        }),
+        advisor: advisor.as_ref(),
+        rng: ChaCha8Rng::seed_from_u64(reg.seed ^ 0x5eed),
+        batch_transitions: reg.batch_transitions as usize,
+        batch: Batch {
+            sequence: 0,
+            b: pb::TransitionBatch {
+                run_id: reg.run_id.clone(),
+                ..Default::default()
+            },
         },
     };
-    let (mut obs_all, mut mean, mut log_std) = (
-        vec![0.0f32; k * obs_dim],
-        vec![0.0f32; k * act_dim],
-        vec![0.0f32; k * act_dim],
-    );
-    let mut advised_now = vec![false; k];
-    let mut fallback_logged = false;
     let result = loop {
-        if phase == pb::ActPhase::Done {
-            break Ok(());
-        }
-        if weights_task.is_finished() {
-            break Err(anyhow::anyhow!("the weights stream from the learner ended"));
-        }
-        if let Some(w) = latest.lock().unwrap_or_else(|e| e.into_inner()).take()
-            && policy.as_ref().is_none_or(|(v, _)| *v < w.version)
-        {
-            let (actor, _) = GaussianActor::load_snapshot_bytes(&w.snapshot, tch::Device::Cpu)
-                .context("the learner's weights")?;
-            metrics.policy_version.set(w.version as i64);
-            policy = Some((w.version, actor));
-        }
-        // Choose the K actions.
-        let want_advice =
-            phase == pb::ActPhase::Advised && intersection != pb::IntersectionMethod::Unspecified;
-        let mut advised_ok = false;
-        if let (true, Some((_, actor)), Some(client)) = (want_advice, &policy, &advisor) {
-            for (i, r) in rollouts.iter().enumerate() {
-                obs_all[i * obs_dim..(i + 1) * obs_dim].copy_from_slice(r.obs());
-            }
-            actor.gaussian_params(&obs_all, &mut mean, &mut log_std);
-            let request = pb::IntersectRequest {
-                observations: obs_all.clone(),
-                learner_mean: mean.clone(),
-                learner_log_std: log_std.clone(),
-                method: intersection as i32,
-                candidates: Some(reg.candidates),
-                psi: Some(reg.psi),
-                seed: Some(rand::Rng::random(&mut rng)),
-                request_id: batch.sequence,
-            };
-            let asked = std::time::Instant::now();
-            let answer = runtime.block_on(client.intersect(request));
-            metrics
-                .advisor_latency_seconds
-                .observe(asked.elapsed().as_secs_f64());
-            match answer {
-                Ok(reply) if reply.actions.len() == k * act_dim => {
-                    for (i, r) in rollouts.iter_mut().enumerate() {
-                        r.action_mut()
-                            .copy_from_slice(&reply.actions[i * act_dim..(i + 1) * act_dim]);
-                        advised_now[i] =
-                            reply.sources.get(i) == Some(&(pb::ActionSource::Advisor as i32));
-                    }
-                    advised_ok = true;
-                    fallback_logged = false;
-                }
-                Ok(_) => tracing::warn!("the advisor's reply has the wrong size; acting alone"),
-                Err(e) => {
-                    if !fallback_logged {
-                        tracing::warn!("advisor unavailable, acting with the own policy: {e}");
-                        fallback_logged = true;
-                    }
-                }
-            }
-            if !advised_ok {
-                batch.b.fallback_steps += k as u64;
-                metrics.fallback_steps.inc_by(k as u64);
-                for (i, r) in rollouts.iter_mut().enumerate() {
-                    let d = i * act_dim..(i + 1) * act_dim;
-                    sample_squashed(&mean[d.clone()], &log_std[d], &mut rng, r.action_mut());
-                    advised_now[i] = false;
-                }
-                advised_ok = true; // actions are chosen
-            }
-        }
-        if !advised_ok {
-            let choice = match (phase, &policy) {
-                (pb::ActPhase::Random, _) | (_, None) => ActionChoice::Random,
-                _ => ActionChoice::Stochastic,
-            };
-            let actor = policy.as_ref().map(|(_, a)| a);
-            for (i, r) in rollouts.iter_mut().enumerate() {
-                let (obs, action) = r.obs_and_action_mut();
-                selector.select(choice, actor, None, obs, &mut rng, action);
-                advised_now[i] = false;
-            }
-        }
-        // Step them and record.
-        metrics.steps.inc_by(k as u64);
-        metrics
-            .advised_steps
-            .inc_by(advised_now.iter().filter(|&&a| a).count() as u64);
-        let b = &mut batch.b;
-        b.policy_version = policy.as_ref().map_or(0, |(v, _)| *v);
-        for (i, r) in rollouts.iter_mut().enumerate() {
-            r.step(|s| {
-                b.obs.extend_from_slice(s.obs);
-                b.actions.extend_from_slice(s.action);
-                b.rewards.push(s.reward as f32);
-                b.next_obs.extend_from_slice(s.next_obs);
-                b.terminated.push(s.terminated);
-                b.env_index.push(i as u32);
-                b.episode_end.push(s.episode_end.is_some());
-                b.advised.push(advised_now[i]);
-            });
-        }
-        if batch.b.rewards.len() >= reg.batch_transitions as usize {
-            match send(runtime, &mut learner, &mut batch, token) {
-                Ok(ack) => {
-                    metrics.batches_sent.inc();
-                    phase = pb::ActPhase::try_from(ack.phase).unwrap_or(phase);
-                }
-                Err(e) => break Err(e),
-            }
+        match acting.round(&mut link) {
+            Ok(true) => break Ok(()),
+            Ok(false) => {}
+            Err(e) => break Err(e),
         }
     };
     weights_task.abort();
     result
+}
+
+/// The learner service as the acting loop's learner: weights arrive on a stream, transitions
+/// leave in numbered batches, and each acknowledgement names the phase to act in.
+struct RemoteLearner<'a> {
+    runtime: &'a tokio::runtime::Runtime,
+    client: LearnerServiceClient<Channel>,
+    token: Option<&'a Bearer>,
+    metrics: &'a ActorMetrics,
+    weights_task: &'a tokio::task::JoinHandle<Result<(), tonic::Status>>,
+    latest: Latest,
+    /// The newest weights loaded, with their version.
+    policy: Option<(u64, GaussianActor)>,
+    phase: pb::ActPhase,
+    /// The run's intersection (`None` for methods without an advisor).
+    intersection: Option<Params>,
+    advisor: Option<&'a RemoteAdvisor<'a>>,
+    rng: ChaCha8Rng,
+    batch_transitions: usize,
+    batch: Batch,
+}
+
+impl LearnerLink for RemoteLearner<'_> {
+    fn acting(&mut self) -> Result<Acting<'_>> {
+        if self.weights_task.is_finished() {
+            anyhow::bail!("the weights stream from the learner ended");
+        }
+        if let Some(w) = self.latest.lock().unwrap_or_else(|e| e.into_inner()).take()
+            && self.policy.as_ref().is_none_or(|(v, _)| *v < w.version)
+        {
+            let (actor, _) = GaussianActor::load_snapshot_bytes(&w.snapshot, tch::Device::Cpu)
+                .context("the learner's weights")?;
+            self.metrics.policy_version.set(w.version as i64);
+            self.policy = Some((w.version, actor));
+        }
+        self.batch.b.policy_version = self.policy.as_ref().map_or(0, |(v, _)| *v);
+        let choice = match (self.phase, self.intersection) {
+            (pb::ActPhase::Random, _) => ActionChoice::Random,
+            (pb::ActPhase::Advised, Some(params)) => ActionChoice::Advised(params),
+            _ => ActionChoice::Stochastic,
+        };
+        Ok(Acting {
+            choice,
+            policy: self.policy.as_ref().map(|(_, a)| a),
+            advisor: self.advisor.map(|a| a as &dyn Advise),
+            rng: &mut self.rng,
+        })
+    }
+
+    fn record(&mut self, env: usize, step: &StepRecord<'_>, advice: StepAdvice) -> Result<()> {
+        let b = &mut self.batch.b;
+        b.obs.extend_from_slice(step.obs);
+        b.actions.extend_from_slice(step.action);
+        b.rewards.push(step.reward as f32);
+        b.next_obs.extend_from_slice(step.next_obs);
+        b.terminated.push(step.terminated);
+        b.env_index.push(env as u32);
+        b.episode_end.push(step.episode_end.is_some());
+        let advised = matches!(
+            advice,
+            StepAdvice::Advised {
+                source: ActionSource::Advisor,
+                ..
+            }
+        );
+        b.advised.push(advised);
+        self.metrics.steps.inc();
+        if advised {
+            self.metrics.advised_steps.inc();
+        }
+        if advice == StepAdvice::Fallback {
+            b.fallback_steps += 1;
+            self.metrics.fallback_steps.inc();
+        }
+        Ok(())
+    }
+
+    fn end_round(&mut self) -> Result<bool> {
+        if self.batch.b.rewards.len() >= self.batch_transitions {
+            let ack = send(self.runtime, &mut self.client, &mut self.batch, self.token)?;
+            self.metrics.batches_sent.inc();
+            self.phase = pb::ActPhase::try_from(ack.phase).unwrap_or(self.phase);
+        }
+        Ok(self.phase == pb::ActPhase::Done)
+    }
+}
+
+/// The advisor service as the acting loop's advisor. The query's seed travels with it, so the
+/// service answers exactly as the in-process advisor would.
+struct RemoteAdvisor<'a> {
+    client: AdvisorClient,
+    runtime: &'a tokio::runtime::Runtime,
+    metrics: &'a ActorMetrics,
+    /// One warning per outage, not one per step.
+    unavailable_logged: Cell<bool>,
+}
+
+impl Advise for RemoteAdvisor<'_> {
+    fn intersect(
+        &self,
+        query: &AdviceQuery<'_>,
+        actions: &mut [f32],
+        advice: &mut [StepAdvice],
+    ) -> Result<()> {
+        let request = pb::IntersectRequest {
+            observations: query.obs.to_vec(),
+            learner_mean: query.learner_mean.to_vec(),
+            learner_log_std: query.learner_log_std.to_vec(),
+            method: selftransfer_advisor::validate::to_proto(query.params.method) as i32,
+            candidates: Some(query.params.candidates as u32),
+            psi: Some(query.params.psi),
+            seed: Some(query.seed),
+            request_id: 0,
+        };
+        let asked = std::time::Instant::now();
+        let answer = self.runtime.block_on(self.client.intersect(request));
+        self.metrics
+            .advisor_latency_seconds
+            .observe(asked.elapsed().as_secs_f64());
+        let reply = match answer {
+            Ok(reply) => reply,
+            Err(e) => {
+                if !self.unavailable_logged.replace(true) {
+                    tracing::warn!("advisor unavailable, acting with the own policy: {e}");
+                }
+                return Err(e.into());
+            }
+        };
+        self.unavailable_logged.set(false);
+        if reply.actions.len() != actions.len() || reply.sources.len() != advice.len() {
+            tracing::warn!("the advisor's reply has the wrong size; acting alone");
+            anyhow::bail!("the advisor's reply has the wrong size");
+        }
+        actions.copy_from_slice(&reply.actions);
+        for (i, how) in advice.iter_mut().enumerate() {
+            let source = match pb::ActionSource::try_from(reply.sources[i]) {
+                Ok(pb::ActionSource::Advisor) => ActionSource::Advisor,
+                Ok(pb::ActionSource::Product) => ActionSource::Product,
+                _ => ActionSource::Learner,
+            };
+            let accepted_index = reply
+                .accepted_index
+                .get(i)
+                .and_then(|&a| u32::try_from(a).ok());
+            *how = StepAdvice::Advised {
+                source,
+                accepted_index,
+            };
+        }
+        Ok(())
+    }
 }
 
 /// Sends the batch until it is acknowledged (same sequence number on every retry), then

@@ -1,4 +1,6 @@
-//! `selftransfer advise`: one manual query to an advisor service, printed as JSON.
+//! `selftransfer advise`: one manual intersection query, printed as JSON: to an advisor
+//! service, or (`--snapshot`) answered in this process by the same `Advise` code the embedded
+//! `train` acts through. For one seed both answer alike.
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -28,6 +30,13 @@ pub struct AdviseArgs {
     psi: Option<f64>,
     #[arg(long)]
     seed: Option<u64>,
+    /// Answer in this process from this advisor (our snapshot or TorchScript) instead of
+    /// asking a service; needs --env.
+    #[arg(long, requires = "env")]
+    snapshot: Option<std::path::PathBuf>,
+    /// The environment the snapshot acts in (its observation size), with --snapshot.
+    #[arg(long)]
+    env: Option<String>,
 }
 
 fn floats(name: &str, text: &str) -> Result<Vec<f32>> {
@@ -35,6 +44,9 @@ fn floats(name: &str, text: &str) -> Result<Vec<f32>> {
 }
 
 pub fn advise(args: AdviseArgs) -> Result<()> {
+    if let Some(path) = &args.snapshot {
+        return advise_in_process(&args, path);
+    }
     let request = pb::IntersectRequest {
         observations: floats("obs", &args.obs)?,
         learner_mean: floats("mean", &args.mean)?,
@@ -70,6 +82,65 @@ pub fn advise(args: AdviseArgs) -> Result<()> {
             "accepted_index": reply.accepted_index,
             "examined": reply.examined,
             "advisor_version": reply.advisor_version,
+        })
+    );
+    Ok(())
+}
+
+/// The query answered by `Advise for AdvisorPolicy`, with the service's defaults for the
+/// options left out (4096 candidates, psi 0.1, a random seed).
+fn advise_in_process(args: &AdviseArgs, path: &std::path::Path) -> Result<()> {
+    use selftransfer_actor::{ActionSource, AdviceQuery, Advise, StepAdvice};
+    let env = args.env.as_deref().context("--snapshot needs --env")?;
+    let spec = selftransfer_envs::make(env)?.spec().clone();
+    let advisor = selftransfer_policy::AdvisorPolicy::load(path, spec.obs_dim(), tch::Device::Cpu)?;
+    let (obs, mean, log_std) = (
+        floats("obs", &args.obs)?,
+        floats("mean", &args.mean)?,
+        floats("log-std", &args.log_std)?,
+    );
+    let states = mean.len() / advisor.act_dim().max(1);
+    anyhow::ensure!(states > 0, "--mean holds no state");
+    let limits = selftransfer_advisor::Limits::default();
+    let params = selftransfer_policy::intersection::Params {
+        method: args.method,
+        candidates: args.candidates.unwrap_or(limits.default_candidates) as usize,
+        psi: args.psi.unwrap_or(limits.default_psi),
+    };
+    let query = AdviceQuery {
+        obs: &obs,
+        learner_mean: &mean,
+        learner_log_std: &log_std,
+        params,
+        seed: args.seed.unwrap_or_else(rand::random),
+    };
+    let mut actions = vec![0.0; mean.len()];
+    let mut advice = vec![StepAdvice::Unadvised; states];
+    advisor.intersect(&query, &mut actions, &mut advice)?;
+    let (sources, accepted_index): (Vec<&str>, Vec<i64>) = advice
+        .iter()
+        .map(|a| match a {
+            StepAdvice::Advised {
+                source,
+                accepted_index,
+            } => (
+                match source {
+                    ActionSource::Advisor => "advisor",
+                    ActionSource::Product => "product",
+                    _ => "learner",
+                },
+                accepted_index.map_or(-1, i64::from),
+            ),
+            _ => ("learner", -1),
+        })
+        .unzip();
+    println!(
+        "{}",
+        serde_json::json!({
+            "actions": actions,
+            "sources": sources,
+            "accepted_index": accepted_index,
+            "advisor": "in-process",
         })
     );
     Ok(())

@@ -7,7 +7,10 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use selftransfer_actor::{ActionChoice, ActionSelector, ActionSource, Rollout};
+use selftransfer_actor::{
+    Acting, ActingLoop, ActionChoice, ActionSource, Advise, EpisodeEnd, LearnerLink, Rollout,
+    StepAdvice, StepRecord,
+};
 use selftransfer_learner::{Learner, Transition, checkpoint};
 use selftransfer_policy::intersection::Params;
 use selftransfer_policy::{ActionScale, AdvisorPolicy, GaussianActor, parse_device};
@@ -385,10 +388,10 @@ pub fn steps_bar(steps: u64, visible: bool) -> ProgressBar {
     bar
 }
 
-/// The rollout side of the embedded run: one environment stepped with the trainer's policy.
+/// The rollout side of the embedded run: one environment, stepped by the same `ActingLoop` as
+/// the cluster's actors, with the trainer itself as the learner link.
 pub struct Worker {
-    rollout: Rollout,
-    selector: ActionSelector,
+    acting: ActingLoop,
     advice: EpisodeAdvice,
 }
 
@@ -396,9 +399,9 @@ impl Worker {
     /// A rollout seeded by the run's seed, continuing at the trainer's episode count.
     pub fn new(trainer: &Trainer) -> Result<Self> {
         let env = selftransfer_envs::make(&trainer.cfg.env)?;
+        let rollout = Rollout::new(env, trainer.cfg.seed, trainer.learner.counters.episodes);
         Ok(Self {
-            rollout: Rollout::new(env, trainer.cfg.seed, trainer.learner.counters.episodes),
-            selector: ActionSelector::new(trainer.spec.act_dim()),
+            acting: ActingLoop::new(vec![rollout]),
             advice: EpisodeAdvice::default(),
         })
     }
@@ -406,38 +409,67 @@ impl Worker {
     /// One environment step: choose the action, insert the transition, run the updates that
     /// are due, and book the episode if it ended. Returns the ended episode's (return, length).
     pub fn step(&mut self, trainer: &mut Trainer) -> Result<Option<(f64, u32)>> {
-        let choice = trainer.choice();
-        let (obs, action) = self.rollout.obs_and_action_mut();
-        let decision = self.selector.select(
-            choice,
-            Some(&trainer.learner.sac.actor),
-            trainer.advisor.as_ref(),
-            obs,
-            &mut trainer.state.actor_rng,
-            action,
-        );
-        self.advice.record(
-            decision.source,
-            decision.outcome.and_then(|o| o.accepted_index),
-        );
-        let learner = &mut trainer.learner;
-        let episode_end = self.rollout.step(|r| {
-            learner.insert(&Transition {
-                obs: r.obs,
-                action: r.action,
-                reward: r.reward as f32,
-                next_obs: r.next_obs,
-                terminated: r.terminated,
-            });
-            r.episode_end
-        });
-        trainer.train_due()?;
-        let Some(end) = episode_end else {
-            return Ok(None);
+        let mut link = InProcessLearner {
+            trainer,
+            advice: &mut self.advice,
+            pending_end: None,
+            ended: None,
         };
-        trainer.end_episode(end.episode_return, end.length, &self.advice)?;
-        self.advice = EpisodeAdvice::default();
-        Ok(Some((end.episode_return, end.length)))
+        self.acting.round(&mut link)?;
+        Ok(link.ended)
+    }
+}
+
+/// The trainer as the acting loop's learner: transitions go straight into its replay buffer,
+/// and the advisor is the in-process `AdvisorPolicy`.
+struct InProcessLearner<'a> {
+    trainer: &'a mut Trainer,
+    advice: &'a mut EpisodeAdvice,
+    pending_end: Option<EpisodeEnd>,
+    ended: Option<(f64, u32)>,
+}
+
+impl LearnerLink for InProcessLearner<'_> {
+    fn acting(&mut self) -> Result<Acting<'_>> {
+        let t = &mut *self.trainer;
+        Ok(Acting {
+            choice: t.choice(),
+            policy: Some(&t.learner.sac.actor),
+            advisor: t.advisor.as_ref().map(|a| a as &dyn Advise),
+            rng: &mut t.state.actor_rng,
+        })
+    }
+
+    fn record(&mut self, _env: usize, step: &StepRecord<'_>, advice: StepAdvice) -> Result<()> {
+        self.trainer.learner.insert(&Transition {
+            obs: step.obs,
+            action: step.action,
+            reward: step.reward as f32,
+            next_obs: step.next_obs,
+            terminated: step.terminated,
+        });
+        match advice {
+            StepAdvice::Advised {
+                source,
+                accepted_index,
+            } => self.advice.record(source, accepted_index),
+            StepAdvice::Unadvised | StepAdvice::Fallback => {
+                self.advice.record(ActionSource::Learner, None)
+            }
+        }
+        self.pending_end = step.episode_end;
+        Ok(())
+    }
+
+    fn end_round(&mut self) -> Result<bool> {
+        self.trainer.train_due()?;
+        if let Some(end) = self.pending_end.take() {
+            self.trainer
+                .end_episode(end.episode_return, end.length, self.advice)?;
+            *self.advice = EpisodeAdvice::default();
+            self.ended = Some((end.episode_return, end.length));
+        }
+        Ok(self.trainer.done())
     }
 }
 

@@ -216,6 +216,17 @@ fn learner_sample(learner: SquashedGaussian, rng: &mut impl Rng, out: &mut [f32]
     crate::distribution::sample_squashed(learner.mean, learner.log_std, rng, out);
 }
 
+/// The generator of state `state` of a query seeded with `seed`: ChaCha8 on stream `state`.
+/// The advisor service and the in-process advisor both draw from it, so an answer depends only
+/// on the seed and the state's place in the query, not on how queries were batched, which
+/// worker ran them, or whether they crossed the network.
+pub fn state_rng(seed: u64, state: usize) -> rand_chacha::ChaCha8Rng {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(state as u64);
+    rng
+}
+
 /// Dispatches to the method in `params`.
 pub fn intersect(
     params: &Params,

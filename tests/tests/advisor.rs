@@ -198,6 +198,91 @@ async fn answers_every_rpc_and_queries_are_reproducible() {
     );
 }
 
+/// The service and the in-process advisor (`advise --snapshot`, the `Advise` code the embedded
+/// `train` acts through) give the same answer for the same snapshot, query and seed: the
+/// embedded run and the cluster intersect alike.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_service_answers_as_the_in_process_advisor() {
+    let dir = tempfile::tempdir().unwrap();
+    let snapshot = dir.path().join("advisor.st");
+    std::fs::write(&snapshot, trained_snapshot(dir.path())).unwrap();
+    let service = start_advisor(dir.path(), &["--snapshot", snapshot.to_str().unwrap()]);
+    let mut c = client(&service).await;
+    let as_json = |v: &[f32]| serde_json::to_string(v).unwrap();
+    for (method, name, psi) in [
+        (pb::IntersectionMethod::Sampled, "sampled", None),
+        (pb::IntersectionMethod::Min, "min", None),
+        (pb::IntersectionMethod::Ppr, "ppr", Some(0.5)),
+        (
+            pb::IntersectionMethod::GaussianProduct,
+            "gaussian-product",
+            None,
+        ),
+    ] {
+        let mut q = query(6, method, Some(2024));
+        q.psi = psi;
+        let remote = c.intersect(q.clone()).await.unwrap().into_inner();
+        let mut args = vec![
+            "advise".to_owned(),
+            "--snapshot".into(),
+            snapshot.to_str().unwrap().into(),
+            "--env".into(),
+            "pendulum".into(),
+            "--obs".into(),
+            as_json(&q.observations),
+            "--mean".into(),
+            as_json(&q.learner_mean),
+            "--log-std".into(),
+            as_json(&q.learner_log_std),
+            "--method".into(),
+            name.into(),
+            "--candidates".into(),
+            "1024".into(),
+            "--seed".into(),
+            "2024".into(),
+        ];
+        if let Some(p) = psi {
+            args.extend(["--psi".into(), p.to_string()]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let local = selftransfer_e2e::stdout_json(&run_ok(&args));
+        let local_actions: Vec<f32> = local["actions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        assert_eq!(local_actions, remote.actions, "{name}: actions");
+        let local_index: Vec<i32> = local["accepted_index"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_i64().unwrap() as i32)
+            .collect();
+        assert_eq!(
+            local_index, remote.accepted_index,
+            "{name}: accepted indices"
+        );
+        let local_sources: Vec<i32> = local["sources"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| match x.as_str().unwrap() {
+                "advisor" => pb::ActionSource::Advisor as i32,
+                "product" => pb::ActionSource::Product as i32,
+                _ => pb::ActionSource::Learner as i32,
+            })
+            .collect();
+        assert_eq!(local_sources, remote.sources, "{name}: sources");
+        if method == pb::IntersectionMethod::Sampled {
+            assert!(
+                remote.sources.contains(&(pb::ActionSource::Advisor as i32)),
+                "some advisor candidate is accepted, so the comparison covers the scan"
+            );
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_gets_the_right_code_and_the_service_keeps_serving() {
     let dir = tempfile::tempdir().unwrap();
