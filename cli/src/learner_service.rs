@@ -853,48 +853,76 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         resume: args.resume,
         progress: false,
     };
-    let trainer = Trainer::open(&cfg, &opts)?;
     let heartbeats = Heartbeats::default();
     let (distill_tx, distill_rx) = mpsc::channel();
     let (fetched_tx, fetched_rx) = tokio::sync::mpsc::channel(2);
     let (weights_tx, weights_rx) = watch::channel((0u64, Vec::new()));
     let (push_tx, push_rx) = watch::channel(None);
-    let mut core = Core {
-        trainer,
-        actors: HashMap::new(),
-        registrations: 0,
-        policy_version: 0,
-        last_published_updates: 0,
-        weights: weights_tx,
-        advisor_push: push_tx,
-        args_batch: args.batch_transitions.max(1),
-        publish_every: args.publish_every_updates.max(1),
-        actor_timeout: Duration::from_secs_f64(args.actor_timeout_s.max(0.1)),
-        duplicates: 0,
-        dropped: 0,
-        fallback_steps: 0,
-        lag_sum: 0.0,
-        lag_count: 0,
-        last_return: f64::NAN,
-        dpd: dpd.then(|| Partnership {
-            requests: distill_rx,
-            fetched: fetched_rx,
-            ready: VecDeque::new(),
-            serve_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_1a7e),
-            steps: 0,
-            skipped: 0,
-            partner_env_steps: 0,
-        }),
-        heartbeats: heartbeats.clone(),
-    };
-    core.publish()?;
-    if core.advisor_version() > 0 {
-        core.push_advisor()?; // resumed after a switch: the advisor service must serve it
-    }
     let (commands_tx, commands_rx) = mpsc::channel();
+    let (opened_tx, opened_rx) = mpsc::channel::<Result<()>>();
+    // The trainer is opened on the thread that trains: libtorch's OpenMP pool belongs to the
+    // first thread that runs a parallel op, and a second team (one opened here, one training
+    // there) makes libgomp count more threads than cores and stop spinning, so every barrier
+    // sleeps in the kernel (measured: Hopper updates 2.3x slower than `train`'s).
+    let (core_cfg, core_heartbeats) = (cfg.clone(), heartbeats.clone());
+    let (args_batch, publish_every, actor_timeout) = (
+        args.batch_transitions.max(1),
+        args.publish_every_updates.max(1),
+        Duration::from_secs_f64(args.actor_timeout_s.max(0.1)),
+    );
+    let open_core = move || -> Result<Core> {
+        let cfg = core_cfg;
+        let mut core = Core {
+            trainer: Trainer::open(&cfg, &opts)?,
+            actors: HashMap::new(),
+            registrations: 0,
+            policy_version: 0,
+            last_published_updates: 0,
+            weights: weights_tx,
+            advisor_push: push_tx,
+            args_batch,
+            publish_every,
+            actor_timeout,
+            duplicates: 0,
+            dropped: 0,
+            fallback_steps: 0,
+            lag_sum: 0.0,
+            lag_count: 0,
+            last_return: f64::NAN,
+            dpd: dpd.then(|| Partnership {
+                requests: distill_rx,
+                fetched: fetched_rx,
+                ready: VecDeque::new(),
+                serve_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_1a7e),
+                steps: 0,
+                skipped: 0,
+                partner_env_steps: 0,
+            }),
+            heartbeats: core_heartbeats,
+        };
+        core.publish()?;
+        if core.advisor_version() > 0 {
+            core.push_advisor()?; // resumed after a switch: the advisor service must serve it
+        }
+        Ok(core)
+    };
     let trainer_thread = std::thread::Builder::new()
         .name("learner-core".into())
-        .spawn(move || core.run(commands_rx))?;
+        .spawn(move || -> Result<()> {
+            match open_core() {
+                Ok(core) => {
+                    let _ = opened_tx.send(Ok(()));
+                    core.run(commands_rx)
+                }
+                Err(e) => {
+                    let _ = opened_tx.send(Err(e));
+                    Ok(())
+                }
+            }
+        })?;
+    opened_rx
+        .recv()
+        .context("the learner thread ended while opening the run")??;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -205,8 +205,11 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
 
     let bar = crate::train::steps_bar(cfg.steps, !args.json);
     let mut last_status = None;
+    // The learner's env steps by wall time since the actors started, for throughput.
+    let started = Instant::now();
+    let mut progress: Vec<(f64, u64)> = Vec::new();
     let summary: serde_json::Value = loop {
-        match learner_lines.recv_timeout(Duration::from_secs(1)) {
+        match learner_lines.recv_timeout(Duration::from_millis(250)) {
             Ok(line) => {
                 if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line)
                     && v.get("env_steps").is_some()
@@ -223,6 +226,7 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
             Err(mpsc::RecvTimeoutError::Timeout) => {}
         }
         if let Ok(status) = crate::probe::learner_status(&learner_addr, 2.0) {
+            progress.push((started.elapsed().as_secs_f64(), status.env_steps));
             bar.set_position(status.env_steps);
             bar.set_message(format!(
                 "ep {} | advisor v{} | actors {} | last return {:.1}",
@@ -257,8 +261,88 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
         "dropped_transitions": last_status.as_ref().map(|s| s.dropped_transitions),
         "duplicate_batches": last_status.as_ref().map(|s| s.duplicate_batches),
         "mean_policy_lag": last_status.as_ref().map(|s| s.mean_policy_lag),
+        "progress": progress,
     });
     Ok(summary)
+}
+
+/// `bench cluster`: the cluster's throughput with each actor count and update ratio.
+pub struct ClusterBench {
+    pub env: String,
+    pub actors: Vec<u32>,
+    pub envs_per_actor: u32,
+    pub updates_per_step: Vec<f64>,
+    pub steps: u64,
+    /// Env steps per case without updates (collection alone is much faster).
+    pub collection_steps: u64,
+    /// Updates start after this many steps (and actions are random until then); the
+    /// throughput is measured after it.
+    pub warmup_steps: u64,
+}
+
+/// Runs `selftransfer cluster` (plain SAC) once per case into a temporary folder and reports
+/// the steady-state rate: env steps per second between the learner's first `Status` past the
+/// warm-up and its last one.
+pub fn bench(b: &ClusterBench) -> Result<Vec<serde_json::Value>> {
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        cluster: ClusterArgs,
+    }
+    let mut lines = Vec::new();
+    for &ratio in &b.updates_per_step {
+        for &actors in &b.actors {
+            let dir = tempfile::tempdir()?;
+            let out = dir.path().join("run");
+            let steps = if ratio > 0.0 {
+                b.steps
+            } else {
+                b.collection_steps
+            };
+            let argv = [
+                "cluster".to_owned(),
+                format!("--env={}", b.env),
+                "--method=sac".into(),
+                format!("--steps={steps}"),
+                format!("--random-steps={}", b.warmup_steps),
+                format!("--update-after={}", b.warmup_steps),
+                format!("--updates-per-step={ratio}"),
+                format!("--checkpoint-every-steps={steps}"),
+                format!("--actors={actors}"),
+                format!("--envs-per-actor={}", b.envs_per_actor),
+                format!("--out={}", out.display()),
+                "--json".into(),
+            ];
+            let args = <Cli as clap::Parser>::try_parse_from(&argv)?.cluster;
+            let summary = cluster(args)?;
+            let samples: Vec<(f64, u64)> =
+                serde_json::from_value(summary["cluster"]["progress"].clone())?;
+            let window: Vec<&(f64, u64)> = samples
+                .iter()
+                .filter(|(_, steps)| *steps > b.warmup_steps)
+                .collect();
+            let rate = match (window.first(), window.last()) {
+                (Some(a), Some(z)) if z.0 > a.0 => {
+                    Some(((z.1 - a.1) as f64 / (z.0 - a.0), z.0 - a.0))
+                }
+                _ => None,
+            };
+            lines.push(serde_json::json!({
+                "env": b.env,
+                "actors": actors,
+                "envs_per_actor": b.envs_per_actor,
+                "updates_per_step": ratio,
+                "env_steps": summary["env_steps"],
+                "updates": summary["updates"],
+                "steady_steps_per_sec": rate.map(|r| r.0),
+                "steady_window_s": rate.map(|r| r.1),
+                "run_steps_per_sec": summary["steps_per_sec"],
+                "mean_policy_lag": summary["cluster"]["mean_policy_lag"],
+                "dropped_transitions": summary["cluster"]["dropped_transitions"],
+            }));
+        }
+    }
+    Ok(lines)
 }
 
 /// Starts one learner's actor pool.
