@@ -193,7 +193,13 @@ pub fn start(
     };
     std::thread::Builder::new()
         .name("advisor-engine".into())
-        .spawn(move || engine.run(jobs_rx, swaps_rx))?;
+        .spawn(move || {
+            // One libtorch thread: a batch's forward is small, the intersections already run
+            // on the rayon workers, and a second OpenMP thread only competes with them and the
+            // gRPC threads (measured: Hopper, 64 callers, 16k -> 23k requests/s, p99 12 -> 6 ms).
+            tch::set_num_threads(1);
+            engine.run(jobs_rx, swaps_rx)
+        })?;
     Ok(handle)
 }
 
