@@ -19,6 +19,8 @@ pub struct AdvisorBench {
     pub seconds: f64,
     pub candidates: u32,
     pub method: pb::IntersectionMethod,
+    /// The in-process server's engine settings (ignored with `addr`).
+    pub engine: selftransfer_advisor::EngineConfig,
 }
 
 #[derive(Serialize)]
@@ -50,7 +52,8 @@ pub fn run(b: &AdvisorBench) -> Result<Vec<String>> {
             None => {
                 let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
                 let addr = listener.local_addr()?.to_string();
-                let config = ServerConfig::new(&b.env);
+                let mut config = ServerConfig::new(&b.env);
+                config.engine = b.engine.clone();
                 tokio::spawn(async move {
                     if let Err(e) =
                         selftransfer_advisor::serve(config, listener, std::future::pending()).await

@@ -273,6 +273,12 @@ enum BenchCommand {
         /// sampled, gaussian-product, min or ppr.
         #[arg(long, default_value = "sampled")]
         method: selftransfer_policy::intersection::Method,
+        /// The in-process server's batch time limit (as `advisor --batch-wait-us`).
+        #[arg(long, default_value_t = 100)]
+        batch_wait_us: u64,
+        /// The in-process server's intersection threads (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        workers: usize,
         /// Accepted for symmetry; output is always JSON lines.
         #[arg(long)]
         json: bool,
@@ -622,8 +628,17 @@ fn run(cli: Cli) -> Result<()> {
                 seconds,
                 candidates,
                 method,
+                batch_wait_us,
+                workers,
                 json: _,
             } => {
+                let mut engine = selftransfer_advisor::EngineConfig {
+                    max_batch_wait: std::time::Duration::from_micros(batch_wait_us),
+                    ..Default::default()
+                };
+                if workers > 0 {
+                    engine.workers = workers;
+                }
                 let lines = bench_advisor::run(&bench_advisor::AdvisorBench {
                     addr,
                     env,
@@ -632,6 +647,7 @@ fn run(cli: Cli) -> Result<()> {
                     seconds,
                     candidates,
                     method: selftransfer_advisor::validate::to_proto(method),
+                    engine,
                 })?;
                 for line in lines {
                     println!("{line}");
