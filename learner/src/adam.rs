@@ -33,10 +33,11 @@ impl Adam {
 
     /// `param <- param - lr m_hat / (sqrt(v_hat) + eps)` for the gradient `grad`.
     pub fn step(&mut self, param: &mut Tensor, grad: &Tensor) {
-        self.step += 1;
-        let t = self.step as i32;
-        let bias1 = 1.0 - self.beta1.powi(t);
-        let bias2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
+        let (bias1, bias2_sqrt) = self.advance();
+        let (mut m, mut v) = (self.m.shallow_clone(), self.v.shallow_clone());
+        if self.fused_step(param, grad, &mut m, &mut v, bias1, bias2_sqrt) {
+            return;
+        }
         tch::no_grad(|| {
             let _ = self.m.lerp_(grad, 1.0 - self.beta1);
             let _ = self
@@ -50,6 +51,81 @@ impl Adam {
     }
 
     /// The optimiser's state as named tensors (for checkpoints).
+    /// One step with the gradient given as the per-parameter gradients of a flat buffer's
+    /// views (in order), as autograd returns them: the fused step reads them in place, without
+    /// concatenating them first.
+    pub fn step_grads(&mut self, param: &mut Tensor, grads: &[Tensor]) {
+        let total: i64 = grads.iter().map(Tensor::numel).map(|n| n as i64).sum();
+        let fused = total == param.numel() as i64 && grads.iter().all(|g| fits_f32(g, g.numel()));
+        if !fused {
+            self.step(
+                param,
+                &selftransfer_policy::FlatParams::flatten_grads(grads),
+            );
+            return;
+        }
+        let (bias1, bias2_sqrt) = self.advance();
+        let mut offset = 0;
+        for g in grads {
+            let n = g.numel();
+            let mut segment = param.narrow(0, offset as i64, n as i64);
+            let (mut m, mut v) = (
+                self.m.narrow(0, offset as i64, n as i64),
+                self.v.narrow(0, offset as i64, n as i64),
+            );
+            let done = self.fused_step(&mut segment, g, &mut m, &mut v, bias1, bias2_sqrt);
+            debug_assert!(done, "segments of contiguous flat buffers are contiguous");
+            offset += n;
+        }
+    }
+
+    /// Counts the step; returns the bias corrections `1 - beta1^t` and `sqrt(1 - beta2^t)`.
+    fn advance(&mut self) -> (f64, f64) {
+        self.step += 1;
+        let t = self.step as i32;
+        (1.0 - self.beta1.powi(t), (1.0 - self.beta2.powi(t)).sqrt())
+    }
+
+    /// The step in one pass over four f32 buffers, for contiguous CPU tensors (the flat
+    /// parameter buffers of SAC and their moments). libtorch's version is nine passes with four
+    /// temporaries, each a separate dispatch and OpenMP region. Returns false (nothing done)
+    /// when a tensor does not fit.
+    fn fused_step(
+        &self,
+        param: &mut Tensor,
+        grad: &Tensor,
+        m: &mut Tensor,
+        v: &mut Tensor,
+        bias1: f64,
+        bias2_sqrt: f64,
+    ) -> bool {
+        let n = param.numel();
+        if !(fits_f32(param, n) && fits_f32(grad, n) && fits_f32(m, n) && fits_f32(v, n)) {
+            return false;
+        }
+        let (b1, b2, eps) = (self.beta1 as f32, self.beta2 as f32, self.eps as f32);
+        let step_size = (self.lr / bias1) as f32;
+        let inv_bias2_sqrt = (1.0 / bias2_sqrt) as f32;
+        // SAFETY: param, m and v are disjoint (the parameters and this optimiser's own
+        // moments, or same-offset slices of them) and the gradient is autograd's own tensor;
+        // each holds n contiguous f32 values on the CPU, checked above, and nothing else touches
+        // them during the step.
+        let (p, g, m, v) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(param.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts(grad.data_ptr() as *const f32, n),
+                std::slice::from_raw_parts_mut(m.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts_mut(v.data_ptr() as *mut f32, n),
+            )
+        };
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m += (1.0 - b1) * (g - *m);
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= step_size * *m / (v.sqrt() * inv_bias2_sqrt + eps);
+        }
+        true
+    }
+
     pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
         vec![
             (format!("{prefix}.step"), Tensor::from(self.step)),
@@ -79,6 +155,14 @@ impl Adam {
 }
 
 /// Adam for one scalar, in plain f64 (the entropy temperature `log_alpha`).
+/// A contiguous f32 CPU tensor of `n` values.
+fn fits_f32(t: &Tensor, n: usize) -> bool {
+    t.kind() == tch::Kind::Float
+        && t.device() == tch::Device::Cpu
+        && t.is_contiguous()
+        && t.numel() == n
+}
+
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ScalarAdam {
     pub step: i64,
@@ -101,6 +185,57 @@ impl ScalarAdam {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fused_f32_step_equals_the_tensor_step() {
+        tch::manual_seed(3);
+        let x0 = Tensor::randn([1000], (tch::Kind::Float, tch::Device::Cpu));
+        let (mut fused_x, mut plain_x) = (x0.copy(), x0.to_kind(tch::Kind::Double));
+        let mut fused = Adam::new(&fused_x, 3e-3, 1e-8);
+        let mut plain = Adam::new(&plain_x, 3e-3, 1e-8); // f64: the tensor path
+        for _ in 0..50 {
+            let grad = Tensor::randn([1000], (tch::Kind::Float, tch::Device::Cpu));
+            fused.step(&mut fused_x, &grad);
+            plain.step(&mut plain_x, &grad.to_kind(tch::Kind::Double));
+        }
+        let diff = (fused_x.to_kind(tch::Kind::Double) - &plain_x)
+            .abs()
+            .max()
+            .double_value(&[]);
+        let moved = (plain_x - x0.to_kind(tch::Kind::Double))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(moved > 0.05, "the parameters moved {moved}");
+        assert!(
+            diff < 1e-5,
+            "fused f32 and tensor f64 steps differ by {diff}"
+        );
+        let named: HashMap<_, _> = fused.state("opt").into_iter().collect();
+        assert_eq!(named["opt.step"].int64_value(&[]), 50);
+    }
+
+    #[test]
+    fn a_step_on_per_parameter_gradients_equals_one_on_their_concatenation() {
+        tch::manual_seed(4);
+        let x0 = Tensor::randn([30], (tch::Kind::Float, tch::Device::Cpu));
+        let (mut a, mut b) = (x0.copy(), x0.copy());
+        let (mut opt_a, mut opt_b) = (Adam::new(&a, 1e-2, 1e-8), Adam::new(&b, 1e-2, 1e-8));
+        for _ in 0..5 {
+            let grads = [
+                Tensor::randn([4, 5], (tch::Kind::Float, tch::Device::Cpu)),
+                Tensor::randn([10], (tch::Kind::Float, tch::Device::Cpu)),
+            ];
+            let flat = Tensor::cat(&[grads[0].flatten(0, -1), grads[1].shallow_clone()], 0);
+            opt_a.step_grads(&mut a, &grads);
+            opt_b.step(&mut b, &flat);
+        }
+        assert_eq!(
+            Vec::<f32>::try_from(&a).unwrap(),
+            Vec::<f32>::try_from(&b).unwrap()
+        );
+        assert_eq!(opt_a.step, 5);
+    }
 
     #[test]
     fn matches_pytorch_adam_by_hand() {

@@ -186,10 +186,7 @@ impl Distiller {
         let loss = distillation_loss(&a_student, &teacher.action, &weights);
         let params: Vec<&Tensor> = student.actor.params.params.iter().collect();
         let grads = Tensor::run_backward(&[&loss], &params, false, false);
-        self.opt.step(
-            &mut student.actor.params.flat,
-            &selftransfer_policy::FlatParams::flatten_grads(&grads),
-        );
+        self.opt.step_grads(&mut student.actor.params.flat, &grads);
         DistillStats {
             loss: loss.double_value(&[]),
             teacher_better: teacher

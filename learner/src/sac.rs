@@ -17,7 +17,7 @@
 use rand::Rng;
 use rand_distr::StandardNormal;
 use selftransfer_policy::distribution::{log_prob_from_pre_tanh, rsample};
-use selftransfer_policy::{ActionScale, ActorConfig, FlatParams, GaussianActor, with_torch_seed};
+use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_seed};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::ScalarAdam;
@@ -154,14 +154,10 @@ impl Sac {
             .collect();
         let grads = Tensor::run_backward(&[&critic_loss + &actor_loss], &inputs, false, false);
         let (actor_grads, critic_grads) = grads.split_at(n_actor);
-        self.actor_opt.step(
-            &mut self.actor.params.flat,
-            &FlatParams::flatten_grads(actor_grads),
-        );
-        self.critic_opt.step(
-            &mut self.critic.params.flat,
-            &FlatParams::flatten_grads(critic_grads),
-        );
+        self.actor_opt
+            .step_grads(&mut self.actor.params.flat, actor_grads);
+        self.critic_opt
+            .step_grads(&mut self.critic.params.flat, critic_grads);
 
         // L_alpha = -log_alpha E[log pi + H_target], so dL/dlog_alpha = -E[log pi + H_target].
         let mean_log_pi = log_pi.mean(Kind::Float).double_value(&[]);
