@@ -132,3 +132,60 @@ fn the_cluster_command_runs_dpd_with_two_learners() {
         assert!(out.join(format!("actor-{k}-0.log")).is_file());
     }
 }
+
+/// `bench cluster`: one JSON line per (update ratio, actor count), measured in the steady state;
+/// the learner's rate limit holds (one update per step beyond the warm-up, none at ratio 0).
+#[test]
+fn bench_cluster_reports_each_case() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = selftransfer_e2e::run_ok(&[
+        "bench",
+        "cluster",
+        "--env",
+        "pendulum",
+        "--actors",
+        "1,2",
+        "--updates-per-step",
+        "1,0",
+        "--steps",
+        "800",
+        "--collection-steps",
+        "20000",
+        "--warmup-steps",
+        "200",
+        "--json",
+    ]);
+    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let cases: Vec<(f64, u64)> = lines
+        .iter()
+        .map(|l| {
+            (
+                l["updates_per_step"].as_f64().unwrap(),
+                l["actors"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(cases, [(1.0, 1), (1.0, 2), (0.0, 1), (0.0, 2)]);
+    for l in &lines {
+        let steps = l["env_steps"].as_u64().unwrap();
+        let updates = l["updates"].as_u64().unwrap();
+        if l["updates_per_step"] == 1.0 {
+            assert!(steps >= 800, "{l}");
+            assert_eq!(
+                updates,
+                steps - 200,
+                "one update per step past the warm-up: {l}"
+            );
+            let rate = l["steady_steps_per_sec"].as_f64().expect("a steady window");
+            assert!(rate > 1.0, "{l}");
+        } else {
+            assert!(steps >= 20_000, "{l}");
+            assert_eq!(updates, 0, "{l}");
+        }
+        assert_eq!(l["dropped_transitions"], 0, "{l}");
+    }
+}
