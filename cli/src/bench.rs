@@ -24,6 +24,7 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         batch_size: b.batch_size,
         buffer_size: 100_000,
         update_after: 0,
+        precision: b.precision,
         ..SacConfig::default()
     };
     let scale = ActionScale::new(vec![-1.0; b.act_dim], vec![1.0; b.act_dim]);
