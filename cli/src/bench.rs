@@ -70,7 +70,8 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "batch_size": b.batch_size,
         "hidden": [256, 256],
         "threads": tch::get_num_threads(),
-        "precision": b.precision,
+        // What the learner ran with, not what was asked for.
+        "precision": learner.sac.config.precision,
     }))
 }
 

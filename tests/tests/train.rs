@@ -193,6 +193,19 @@ fn env_and_bench_commands_print_machine_readable_output() {
         "--json",
     ]));
     assert!(bench["updates_per_sec"].as_f64().unwrap() > 0.0);
+    assert_eq!(bench["precision"], "f32");
+    let bf16 = stdout_json(&run_ok(&[
+        "bench",
+        "sac",
+        "--updates",
+        "5",
+        "--warmup",
+        "1",
+        "--precision",
+        "bf16",
+        "--json",
+    ]));
+    assert_eq!(bf16["precision"], "bf16", "the learner updates in bf16");
 }
 
 fn stdout_json_all(out: &std::process::Output) -> serde_json::Value {
