@@ -51,8 +51,17 @@ pub trait Advise {
     ) -> Result<()>;
 }
 
+/// The in-process advisor's working space, reused by every query on a thread so that acting
+/// does not allocate: the intersection scratch and the advisor's Gaussians for the states.
+#[derive(Default)]
+struct AdvisorScratch {
+    intersection: Scratch,
+    mean: Vec<f32>,
+    log_std: Vec<f32>,
+}
+
 thread_local! {
-    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+    static SCRATCH: std::cell::RefCell<AdvisorScratch> = std::cell::RefCell::default();
 }
 
 /// The in-process advisor: the same per-state generators as the advisor service, so for one
@@ -80,9 +89,15 @@ impl Advise for AdvisorPolicy {
             query.learner_log_std.len(),
             actions.len()
         );
-        let (mut mean, mut log_std) = (vec![0.0; states * d], vec![0.0; states * d]);
-        self.gaussian_params(query.obs, &mut mean, &mut log_std);
         SCRATCH.with_borrow_mut(|scratch| {
+            let AdvisorScratch {
+                intersection: scratch,
+                mean,
+                log_std,
+            } = scratch;
+            mean.resize(states * d, 0.0);
+            log_std.resize(states * d, 0.0);
+            self.gaussian_params(query.obs, mean, log_std);
             for (i, (out, how)) in actions
                 .chunks_exact_mut(d)
                 .zip(advice.iter_mut())
@@ -170,10 +185,6 @@ impl ActingLoop {
         }
     }
 
-    pub fn rollouts(&self) -> &[Rollout] {
-        &self.rollouts
-    }
-
     /// One round; returns true when the learner says the run is done.
     pub fn round(&mut self, link: &mut impl LearnerLink) -> Result<bool> {
         self.choose(link.acting()?);
@@ -198,10 +209,15 @@ impl ActingLoop {
             self.advise(params, policy, advisor, rng);
             return;
         }
+        // Advised without an advisor acts with the policy; the policy's choices without
+        // weights yet act at random.
         let choice = match (choice, policy) {
-            (ActionChoice::Random | ActionChoice::Zero, _) | (_, None) => ActionChoice::Random,
-            (ActionChoice::Deterministic, Some(_)) => ActionChoice::Deterministic,
-            _ => ActionChoice::Stochastic,
+            (
+                ActionChoice::Stochastic | ActionChoice::Deterministic | ActionChoice::Advised(_),
+                None,
+            ) => ActionChoice::Random,
+            (ActionChoice::Advised(_), Some(_)) => ActionChoice::Stochastic,
+            (choice, _) => choice,
         };
         for r in &mut self.rollouts {
             let (obs, action) = r.obs_and_action_mut();

@@ -267,17 +267,32 @@ pub fn cluster(args: ClusterArgs) -> Result<serde_json::Value> {
 }
 
 /// `bench cluster`: the cluster's throughput with each actor count and update ratio.
+#[derive(Args)]
 pub struct ClusterBench {
+    #[arg(long, default_value = "hopper")]
     pub env: String,
+    /// Actor processes (a comma-separated list runs one case each).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
     pub actors: Vec<u32>,
+    #[arg(long, default_value_t = 1)]
     pub envs_per_actor: u32,
+    /// Gradient updates per inserted transition, the learner's rate limit (a list runs one
+    /// case each; 0: no updates, collection alone).
+    #[arg(long, value_delimiter = ',', default_value = "1,0")]
     pub updates_per_step: Vec<f64>,
+    /// Env steps per case with updates.
+    #[arg(long, default_value_t = 6000)]
     pub steps: u64,
-    /// Env steps per case without updates (collection alone is much faster).
+    /// Env steps per case without updates (--updates-per-step 0; collection alone is much
+    /// faster).
+    #[arg(long, default_value_t = 60_000)]
     pub collection_steps: u64,
-    /// Updates start after this many steps (and actions are random until then); the
-    /// throughput is measured after it.
+    /// Random steps before updates start; the throughput is measured after them.
+    #[arg(long, default_value_t = 1000)]
     pub warmup_steps: u64,
+    /// Accepted for symmetry; output is always JSON lines.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Runs `selftransfer cluster` (plain SAC) once per case into a temporary folder and reports

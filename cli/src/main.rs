@@ -285,31 +285,7 @@ enum BenchCommand {
     },
     /// The cluster's env steps/s (`selftransfer cluster`, plain SAC: a learner and N actor
     /// processes on loopback ports), per actor count and update ratio, in the steady state.
-    Cluster {
-        #[arg(long, default_value = "hopper")]
-        env: String,
-        /// Actor processes (a comma-separated list runs one case each).
-        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
-        actors: Vec<u32>,
-        #[arg(long, default_value_t = 1)]
-        envs_per_actor: u32,
-        /// Gradient updates per inserted transition, the learner's rate limit (a list runs
-        /// one case each; 0: no updates, collection alone).
-        #[arg(long, value_delimiter = ',', default_value = "1,0")]
-        updates_per_step: Vec<f64>,
-        /// Env steps per case with updates.
-        #[arg(long, default_value_t = 6000)]
-        steps: u64,
-        /// Env steps per case without updates (--updates-per-step 0).
-        #[arg(long, default_value_t = 60_000)]
-        collection_steps: u64,
-        /// Random steps before updates start; measured after them.
-        #[arg(long, default_value_t = 1000)]
-        warmup_steps: u64,
-        /// Accepted for symmetry; output is always JSON lines.
-        #[arg(long)]
-        json: bool,
-    },
+    Cluster(local_cluster::ClusterBench),
     /// Intersection methods: microseconds per state (one state at a time, one thread).
     Intersect {
         #[arg(long, default_value_t = 4096)]
@@ -653,26 +629,8 @@ fn run(cli: Cli) -> Result<()> {
                     println!("{line}");
                 }
             }
-            BenchCommand::Cluster {
-                env,
-                actors,
-                envs_per_actor,
-                updates_per_step,
-                steps,
-                collection_steps,
-                warmup_steps,
-                json: _,
-            } => {
-                let lines = local_cluster::bench(&local_cluster::ClusterBench {
-                    env,
-                    actors,
-                    envs_per_actor,
-                    updates_per_step,
-                    steps,
-                    collection_steps,
-                    warmup_steps,
-                })?;
-                for line in lines {
+            BenchCommand::Cluster(b) => {
+                for line in local_cluster::bench(&b)? {
                     println!("{line}");
                 }
             }

@@ -55,8 +55,8 @@ impl Adam {
     /// views (in order), as autograd returns them: the fused step reads them in place, without
     /// concatenating them first.
     pub fn step_grads(&mut self, param: &mut Tensor, grads: &[Tensor]) {
-        let total: i64 = grads.iter().map(Tensor::numel).map(|n| n as i64).sum();
-        let fused = total == param.numel() as i64 && grads.iter().all(|g| fits_f32(g, g.numel()));
+        let total: usize = grads.iter().map(Tensor::numel).sum();
+        let fused = total == param.numel() && grads.iter().all(|g| fits_f32(g, g.numel()));
         if !fused {
             self.step(
                 param,
