@@ -268,10 +268,12 @@ mod tests {
     use selftransfer_policy::intersection::Method;
     use selftransfer_policy::{ActionScale, ActorConfig};
 
-    fn actor(seed: i64) -> GaussianActor {
-        tch::manual_seed(seed);
+    fn actor(seed: u64) -> GaussianActor {
         let scale = ActionScale::new(vec![-2.0], vec![2.0]);
-        GaussianActor::new(ActorConfig::new(3, 1, scale), tch::Device::Cpu)
+        // Under the process-wide lock: tests run in parallel and share libtorch's generator.
+        selftransfer_policy::with_torch_seed(seed, || {
+            GaussianActor::new(ActorConfig::new(3, 1, scale), tch::Device::Cpu)
+        })
     }
 
     /// An advisor that is never reachable.
