@@ -18,6 +18,9 @@ pub struct AdvisorBench {
     pub states_per_request: Vec<usize>,
     pub seconds: f64,
     pub candidates: u32,
+    /// Offered load in requests/s over all callers (open loop); `None` runs closed loop (each
+    /// caller sends its next request as soon as the last one is answered).
+    pub rate: Option<f64>,
     pub method: pb::IntersectionMethod,
     /// The in-process server's engine settings (ignored with `addr`).
     pub engine: selftransfer_advisor::EngineConfig,
@@ -32,6 +35,8 @@ struct CaseResult {
     act_dim: u32,
     concurrency: usize,
     states_per_request: usize,
+    /// The open-loop schedule's requests/s (`null`: closed loop).
+    offered_qps: Option<f64>,
     seconds: f64,
     requests: u64,
     qps: f64,
@@ -111,18 +116,44 @@ async fn case(
                 .await?,
         );
     }
+    // Open loop: caller k sends at start + (k + j C) / rate, j = 0, 1, ... A request whose
+    // caller was still waiting for its previous answer at the scheduled time counts its latency
+    // from that time (no coordinated omission); one sent late only because the timer woke late
+    // counts from when it was sent.
+    let period = b
+        .rate
+        .map(|r| Duration::from_secs_f64(concurrency as f64 / r));
     let run_for = |seconds: f64| {
-        let deadline = Instant::now() + Duration::from_secs_f64(seconds);
+        let begin = Instant::now();
+        let deadline = begin + Duration::from_secs_f64(seconds);
         let tasks: Vec<_> = (0..concurrency)
             .map(|task| {
                 let mut client = pb::advisor_service_client::AdvisorServiceClient::new(
                     channels[task % channels.len()].clone(),
                 );
                 let (method, candidates) = (b.method as i32, b.candidates);
+                let mut scheduled =
+                    period.map(|p| begin + p.mul_f64(task as f64 / concurrency as f64));
                 tokio::spawn(async move {
                     let mut rng = rand::rngs::SmallRng::seed_from_u64(task as u64);
                     let (mut latencies_us, mut errors) = (Vec::new(), 0u64);
                     while Instant::now() < deadline {
+                        let blocked_since = match (scheduled.as_mut(), period) {
+                            (Some(at), Some(p)) => {
+                                let due = *at;
+                                *at += p;
+                                if due >= deadline {
+                                    break;
+                                }
+                                if Instant::now() < due {
+                                    tokio::time::sleep_until(due.into()).await;
+                                    None
+                                } else {
+                                    Some(due)
+                                }
+                            }
+                            _ => None,
+                        };
                         let request = pb::IntersectRequest {
                             observations: (0..states * obs_dim)
                                 .map(|_| rng.random_range(-1.0..1.0))
@@ -135,7 +166,7 @@ async fn case(
                             candidates: Some(candidates),
                             ..Default::default()
                         };
-                        let start = Instant::now();
+                        let start = blocked_since.unwrap_or_else(Instant::now);
                         match client.intersect(request).await {
                             Ok(_) => latencies_us.push(start.elapsed().as_micros() as u64),
                             Err(_) => errors += 1,
@@ -175,6 +206,7 @@ async fn case(
         act_dim: act_dim as u32,
         concurrency,
         states_per_request: states,
+        offered_qps: b.rate,
         seconds: elapsed,
         requests,
         qps: requests as f64 / elapsed,

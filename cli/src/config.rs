@@ -101,12 +101,13 @@ fn default_psi() -> f64 {
 /// Flags shared by every command that trains.
 #[derive(Args, Debug, Clone)]
 pub struct TrainArgs {
-    /// Environment name (see `selftransfer env list`).
+    /// Environment name (see `selftransfer env list`; `NAME+time` also observes the time left).
     #[arg(long)]
     pub env: Option<String>,
     #[arg(long, value_enum)]
     pub method: Option<Method>,
-    /// Hyperparameter preset: `paper` (the paper's SAC) or `sb3` (Stable-Baselines3 defaults).
+    /// Hyperparameter preset: `paper` (the paper's SAC), `sb3` (Stable-Baselines3 defaults) or
+    /// `zoo` (rl-baselines3-zoo's tuned PyBullet SAC; pair it with an env's `+time` variant).
     #[arg(long)]
     pub preset: Option<Preset>,
     /// A TOML file with any of the run's settings (`[sac]` holds the hyperparameters).

@@ -245,7 +245,7 @@ enum Command {
 
 #[derive(Subcommand)]
 enum EnvCommand {
-    /// Names of every environment.
+    /// Names of every environment (each also exists as `NAME+time`, which observes 1 - t/T).
     List,
     /// Dimensions, bounds and time limit of one environment.
     Info { name: String },
@@ -270,6 +270,11 @@ enum BenchCommand {
         seconds: f64,
         #[arg(long, default_value_t = 4096)]
         candidates: u32,
+        /// Offered requests/s over all callers, sent on a fixed schedule (open loop; latency
+        /// counts from the scheduled time when the caller was held up). Without it each caller
+        /// sends as soon as its last answer arrives (closed loop, the most the server does).
+        #[arg(long, value_parser = positive_rate)]
+        rate: Option<f64>,
         /// sampled, gaussian-product, min or ppr.
         #[arg(long, default_value = "sampled")]
         method: selftransfer_policy::intersection::Method,
@@ -603,6 +608,7 @@ fn run(cli: Cli) -> Result<()> {
                 states_per_request,
                 seconds,
                 candidates,
+                rate,
                 method,
                 batch_wait_us,
                 workers,
@@ -622,6 +628,7 @@ fn run(cli: Cli) -> Result<()> {
                     states_per_request,
                     seconds,
                     candidates,
+                    rate,
                     method: selftransfer_advisor::validate::to_proto(method),
                     engine,
                 })?;
@@ -719,6 +726,13 @@ fn load_policy(
 }
 
 /// How `eval` and `render` act, from their flags.
+fn positive_rate(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(r) if r.is_finite() && r > 0.0 => Ok(r),
+        _ => Err(format!("{s:?} is not a positive request rate")),
+    }
+}
+
 fn action_choice(random: bool, zero: bool, deterministic: bool) -> ActionChoice {
     match (random, zero, deterministic) {
         (true, _, _) => ActionChoice::Random,

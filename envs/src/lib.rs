@@ -11,13 +11,15 @@ mod pendulum;
 mod registry;
 mod scene;
 mod space;
+mod time_feature;
 mod time_limit;
 mod vec_env;
 
 pub use pendulum::Pendulum;
-pub use registry::{EnvError, make, names};
+pub use registry::{EnvError, TIME_FEATURE_SUFFIX, all_names, make, names};
 pub use scene::{Primitive, Scene};
 pub use space::BoxSpace;
+pub use time_feature::TimeFeature;
 pub use time_limit::TimeLimit;
 pub use vec_env::VecEnv;
 

@@ -11,6 +11,13 @@ pub enum Preset {
     Paper,
     /// Stable-Baselines3's SAC defaults: lr 3e-4, `learning_starts` 100.
     Sb3,
+    /// rl-baselines3-zoo's tuned SAC for the PyBullet tasks (the hyperparameters behind its
+    /// 2592 on HopperBulletEnv-v0): gamma 0.98, tau 0.02, lr 7.3e-4 everywhere, 10,000 random
+    /// start steps before any update, a 300,000-transition buffer, 400x300 networks. Not
+    /// carried over: gSDE exploration, the linear lr decay (to zero at 1M steps) and
+    /// `train_freq = gradient_steps = 64` (one update per step is the same ratio). The zoo
+    /// also observes the time left: use it with an env's `+time` variant.
+    Zoo,
 }
 
 impl std::str::FromStr for Preset {
@@ -19,7 +26,8 @@ impl std::str::FromStr for Preset {
         match s {
             "paper" => Ok(Self::Paper),
             "sb3" => Ok(Self::Sb3),
-            _ => Err(format!("unknown preset {s:?}: expected paper or sb3")),
+            "zoo" => Ok(Self::Zoo),
+            _ => Err(format!("unknown preset {s:?}: expected paper, sb3 or zoo")),
         }
     }
 }
@@ -92,6 +100,18 @@ impl SacConfig {
                 actor_lr: 1e-4,
                 critic_lr: 1e-4,
                 alpha_lr: 1e-4,
+                ..sb3
+            },
+            Preset::Zoo => Self {
+                gamma: 0.98,
+                tau: 0.02,
+                buffer_size: 300_000,
+                random_steps: 10_000,
+                update_after: 10_000,
+                actor_lr: 7.3e-4,
+                critic_lr: 7.3e-4,
+                alpha_lr: 7.3e-4,
+                hidden: vec![400, 300],
                 ..sb3
             },
         }
