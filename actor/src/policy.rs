@@ -1,7 +1,7 @@
 use rand::Rng;
 use selftransfer_policy::distribution::{mode_squashed, sample_squashed};
 use selftransfer_policy::intersection::{self, Outcome, Scratch, SquashedGaussian};
-use selftransfer_policy::{AdvisorPolicy, GaussianActor};
+use selftransfer_policy::{AdvisorPolicy, GaussianPolicy};
 
 /// Where an executed action came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -65,10 +65,10 @@ impl ActionSelector {
     }
 
     /// Fills `action` (squashed, in [-1, 1]) for `obs`.
-    pub fn select(
+    pub fn select<P: GaussianPolicy + ?Sized>(
         &mut self,
         choice: ActionChoice,
-        learner: Option<&GaussianActor>,
+        learner: Option<&P>,
         advisor: Option<&AdvisorPolicy>,
         obs: &[f32],
         rng: &mut impl Rng,

@@ -1,7 +1,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use selftransfer_envs::Env;
-use selftransfer_policy::{ActionScale, GaussianActor};
+use selftransfer_policy::{ActionScale, GaussianPolicy};
 
 use crate::{ActionChoice, ActionSelector};
 
@@ -140,7 +140,7 @@ pub struct EvalSummary {
 /// Runs `episodes` full episodes with the given way of acting (seeded by `seed`).
 pub fn evaluate(
     env: Box<dyn Env>,
-    actor: Option<&GaussianActor>,
+    actor: Option<&dyn GaussianPolicy>,
     choice: ActionChoice,
     episodes: usize,
     seed: u64,

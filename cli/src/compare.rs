@@ -11,47 +11,128 @@ use crate::metrics::{EpisodeRow, read_rows};
 use crate::plot::{Band, Panel, figure, moving_average};
 use crate::stats::mean_ci95;
 
-pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> Result<()> {
-    // (env, method) -> per-seed smoothed returns; plus the switch episodes.
-    let mut groups: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
-    let mut markers = Vec::new();
+/// What a run-folder plot's x axis counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum XAxis {
+    /// Episodes (every seed's k-th episode averaged together).
+    Episodes,
+    /// Environment steps (each seed's latest finished episode at each step): the fair axis
+    /// where episode lengths differ, as on the locomotion tasks.
+    Steps,
+}
+
+/// Points on the steps axis.
+const STEP_POINTS: usize = 200;
+
+/// One run's smoothed returns and the steps at which its episodes ended.
+struct Curve {
+    smoothed: Vec<f64>,
+    steps: Vec<u64>,
+}
+
+impl Curve {
+    /// The smoothed return of the latest episode finished by step `x` (None before the first).
+    fn at_step(&self, x: f64) -> Option<f64> {
+        match self.steps.partition_point(|&s| s as f64 <= x) {
+            0 => None,
+            ended => Some(self.smoothed[ended - 1]),
+        }
+    }
+}
+
+pub fn run(
+    runs: &[PathBuf],
+    out: &Path,
+    window: usize,
+    x_axis: XAxis,
+    title: Option<&str>,
+) -> Result<()> {
+    if out.extension().is_none_or(|e| e != "png") {
+        bail!("--out must name a .png file (an .svg is written beside it)");
+    }
+    // method -> per-seed curves; plus the switch, in episodes and in steps.
+    let mut groups: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
+    let (mut switch_episodes, mut switch_steps) = (Vec::new(), Vec::new());
     let mut envs = std::collections::BTreeSet::new();
     for run in runs {
         let cfg = TrainConfig::load(&run.join("config.toml"))?;
         let rows: Vec<EpisodeRow> = read_rows(&run.join("metrics.csv"))?;
+        if rows.is_empty() {
+            bail!("{} has no finished episode", run.display());
+        }
         let returns: Vec<f64> = rows.iter().map(|r| r.episode_return).collect();
         if cfg.method.intersection().is_some() && cfg.advisor.is_none() {
-            let switch = cfg.self_transfer.advisor_episodes as f64 + 0.5;
-            if !markers.contains(&switch) {
-                markers.push(switch);
+            let switch = cfg.self_transfer.advisor_episodes;
+            let episode = switch as f64 + 0.5;
+            if !switch_episodes.contains(&episode) {
+                switch_episodes.push(episode);
+            }
+            if let Some(row) = rows.get(switch as usize - 1) {
+                switch_steps.push(row.step as f64);
             }
         }
         envs.insert(cfg.env.clone());
         groups
             .entry(cfg.method.name().to_owned())
             .or_default()
-            .push(moving_average(&returns, window));
+            .push(Curve {
+                smoothed: moving_average(&returns, window),
+                steps: rows.iter().map(|r| r.step).collect(),
+            });
     }
     if groups.is_empty() {
         bail!("no runs given");
     }
-    let mut table = String::from("method,episode,mean_return,ci95_half_width,seeds\n");
+    let x_name = match x_axis {
+        XAxis::Episodes => "episode",
+        XAxis::Steps => "step",
+    };
+    let mut table = format!("method,{x_name},mean_return,ci95_half_width,seeds\n");
     let mut curves = Vec::new();
     for (color, (label, seeds)) in groups.iter().enumerate() {
-        let episodes = seeds.iter().map(Vec::len).min().unwrap_or(0);
+        // Per x: every seed's value there.
+        let (x0, dx, columns): (f64, f64, Vec<Vec<f64>>) = match x_axis {
+            XAxis::Episodes => {
+                let episodes = seeds.iter().map(|s| s.smoothed.len()).min().unwrap_or(0);
+                let columns = (0..episodes)
+                    .map(|e| seeds.iter().map(|s| s.smoothed[e]).collect())
+                    .collect();
+                (1.0, 1.0, columns)
+            }
+            XAxis::Steps => {
+                // From the step at which every seed has finished an episode to the step that
+                // every seed reached.
+                let first = seeds.iter().map(|s| s.steps[0]).max().unwrap_or(0) as f64;
+                let last = seeds.iter().filter_map(|s| s.steps.last()).min().copied();
+                let last = last.unwrap_or(0) as f64;
+                let span = (last - first).max(0.0);
+                let (dx, points) = if span >= (STEP_POINTS - 1) as f64 {
+                    (span / (STEP_POINTS - 1) as f64, STEP_POINTS)
+                } else {
+                    (1.0, span as usize + 1)
+                };
+                let columns = (0..points)
+                    .map(|i| {
+                        let x = first + i as f64 * dx;
+                        seeds.iter().filter_map(|s| s.at_step(x)).collect()
+                    })
+                    .collect();
+                (first, dx, columns)
+            }
+        };
         let (mut mean, mut half_width) = (Vec::new(), Vec::new());
-        for e in 0..episodes {
-            let xs: Vec<f64> = seeds.iter().map(|s| s[e]).collect();
-            let (m, h) = mean_ci95(&xs);
-            table.push_str(&format!("{label},{},{m},{h},{}\n", e + 1, xs.len()));
+        for (i, xs) in columns.iter().enumerate() {
+            let (m, h) = mean_ci95(xs);
+            let x = x0 + i as f64 * dx;
+            table.push_str(&format!("{label},{x},{m},{h},{}\n", xs.len()));
             mean.push(m);
             half_width.push(h);
         }
         curves.push(Band {
             label: label.clone(),
             color,
-            x0: 1.0,
-            dx: 1.0,
+            x0,
+            dx,
             mean,
             half_width,
             seeds: seeds.len(),
@@ -61,20 +142,38 @@ pub fn run(runs: &[PathBuf], out: &Path, window: usize, title: Option<&str>) -> 
     let title = title
         .map(str::to_owned)
         .unwrap_or_else(|| format!("{}: mean return over seeds", env_names.join(", ")));
+    let (x_desc, at, markers) = match x_axis {
+        XAxis::Episodes => ("episode", "", switch_episodes),
+        XAxis::Steps => {
+            let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
+            let markers = if switch_steps.is_empty() {
+                vec![]
+            } else {
+                vec![mean(&switch_steps)]
+            };
+            (
+                "environment steps",
+                " At each step, each run's smoothed return of its latest finished episode.",
+                markers,
+            )
+        }
+    };
+    let dashed = match (markers.is_empty(), x_axis) {
+        (true, _) => "",
+        (false, XAxis::Episodes) => " Dashed: the Self-Transfer switch.",
+        (false, XAxis::Steps) => " Dashed: the Self-Transfer switch (mean step).",
+    };
     let caption = format!(
-        "Shaded: 95% Student-t confidence interval of the mean across seeds. Each run's returns are smoothed by a moving mean over {window} episodes. Dashed: the Self-Transfer switch."
+        "Shaded: 95% Student-t confidence interval of the mean across seeds. Each run's returns are smoothed by a moving mean over {window} episodes.{at}{dashed}"
     );
     let panel = Panel {
         title: String::new(),
-        x_desc: "episode".into(),
+        x_desc: x_desc.into(),
         y_desc: "episode return".into(),
         bands: curves,
         markers: markers.into_iter().map(|m| (m, 7)).collect(),
         zero_line: false,
     };
-    if out.extension().is_none_or(|e| e != "png") {
-        bail!("--out must name a .png file (an .svg is written beside it)");
-    }
     figure(&out.with_extension(""), &title, &caption, &[panel])
         .with_context(|| format!("writing {}", out.display()))?;
     selftransfer_policy::io::write_atomic(&out.with_extension("csv"), table.as_bytes())?;

@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use selftransfer_actor::{ActionChoice, evaluate};
-use selftransfer_policy::{GaussianActor, parse_device};
+use selftransfer_policy::{GaussianActor, GaussianPolicy, parse_device};
 
 use crate::config::{TrainArgs, TrainConfig};
 
@@ -99,7 +99,8 @@ enum Command {
     Eval {
         #[arg(long, default_value = "pendulum")]
         env: String,
-        /// A run folder (its latest checkpoint) or an actor snapshot file.
+        /// A run folder (its latest checkpoint), an actor snapshot file, or a TorchScript actor
+        /// whose forward(obs) gives (mean, log_std) of a pre-tanh Gaussian (e.g. SB3's SAC).
         #[arg(long, group = "policy", required = true)]
         checkpoint: Option<PathBuf>,
         /// Uniformly random actions.
@@ -151,6 +152,10 @@ enum Command {
         include_unfinished: bool,
         #[arg(long)]
         title: Option<String>,
+        /// The x axis of a run-folder plot: `episodes`, or `steps` (fair where episode
+        /// lengths differ, as on the locomotion tasks).
+        #[arg(long, value_enum, default_value = "episodes")]
+        x: compare::XAxis,
     },
     /// Run a grid of environments x methods x seeds (a TOML spec) as parallel `train`
     /// processes, one run folder each; resumable, with a manifest of every run's command,
@@ -195,7 +200,8 @@ enum Command {
     Render {
         #[arg(long)]
         env: String,
-        /// A run folder (its latest checkpoint) or an actor snapshot file.
+        /// A run folder (its latest checkpoint), an actor snapshot file, or a TorchScript actor
+        /// (as for eval).
         #[arg(long, group = "policy", required = true)]
         checkpoint: Option<PathBuf>,
         /// Uniformly random actions.
@@ -438,7 +444,7 @@ fn run(cli: Cli) -> Result<()> {
             let env = selftransfer_envs::make(&env)?;
             let actor = load_policy(checkpoint.as_deref(), env.spec(), device)?;
             let choice = action_choice(random, zero, deterministic);
-            let summary = evaluate(env, actor.as_ref(), choice, episodes, seed);
+            let summary = evaluate(env, actor.as_deref(), choice, episodes, seed);
             if json {
                 println!("{}", serde_json::to_string(&summary)?);
             } else {
@@ -462,6 +468,7 @@ fn run(cli: Cli) -> Result<()> {
             baseline,
             include_unfinished,
             title,
+            x,
         } => {
             if let [dir] = runs.as_slice()
                 && dir.join("manifest.json").is_file()
@@ -479,7 +486,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             } else {
                 let out = out.context("--out is required when plotting run folders")?;
-                compare::run(&runs, &out, window.unwrap_or(5).max(1), title.as_deref())?;
+                compare::run(&runs, &out, window.unwrap_or(5).max(1), x, title.as_deref())?;
                 println!("{}", out.display());
             }
         }
@@ -506,7 +513,7 @@ fn run(cli: Cli) -> Result<()> {
             let choice = action_choice(random, zero, deterministic);
             let (gif, mut summary) = render::episodes(
                 env,
-                actor.as_ref(),
+                actor.as_deref(),
                 choice,
                 seed,
                 episodes,
@@ -701,31 +708,39 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
-/// The policy for `spec` from `checkpoint` (see `load_actor`), checked against its
+/// The policy for `spec` from `checkpoint` (our actor or TorchScript), checked against its
 /// dimensions; `None` without a checkpoint (random or zero actions).
 fn load_policy(
     checkpoint: Option<&Path>,
     spec: &selftransfer_envs::EnvSpec,
     device: tch::Device,
-) -> Result<Option<GaussianActor>> {
+) -> Result<Option<Box<dyn GaussianPolicy>>> {
     let Some(path) = checkpoint else {
         return Ok(None);
     };
-    let a = load_actor(path, device)?;
-    if a.config.obs_dim != spec.obs_dim() || a.config.act_dim != spec.act_dim() {
+    // A run folder or checkpoint folder holds our actor; a file is a snapshot of ours or a
+    // TorchScript actor from anywhere (e.g. Stable-Baselines3's, as `--advisor` takes).
+    let policy: Box<dyn GaussianPolicy> = if path.is_dir() {
+        Box::new(load_actor(path, device)?)
+    } else {
+        Box::new(
+            selftransfer_policy::AdvisorPolicy::load(path, spec.obs_dim(), device)
+                .with_context(|| format!("loading the policy from {}", path.display()))?,
+        )
+    };
+    if policy.obs_dim() != spec.obs_dim() || policy.act_dim() != spec.act_dim() {
         bail!(
             "the policy has obs/act dims {}/{} but {} has {}/{}",
-            a.config.obs_dim,
-            a.config.act_dim,
+            policy.obs_dim(),
+            policy.act_dim(),
             spec.name,
             spec.obs_dim(),
             spec.act_dim()
         );
     }
-    Ok(Some(a))
+    Ok(Some(policy))
 }
 
-/// How `eval` and `render` act, from their flags.
 fn positive_rate(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(r) if r.is_finite() && r > 0.0 => Ok(r),
@@ -733,6 +748,7 @@ fn positive_rate(s: &str) -> Result<f64, String> {
     }
 }
 
+/// How `eval` and `render` act, from their flags.
 fn action_choice(random: bool, zero: bool, deterministic: bool) -> ActionChoice {
     match (random, zero, deterministic) {
         (true, _, _) => ActionChoice::Random,

@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use selftransfer_actor::{ActionChoice, ActionSelector, episode_seed};
 use selftransfer_envs::{Env, Scene};
-use selftransfer_policy::{ActionScale, GaussianActor};
+use selftransfer_policy::{ActionScale, GaussianPolicy};
 use selftransfer_render::{EpisodeRecorder, RecordOptions, ViewConfig};
 
 /// What `render` did.
@@ -102,7 +102,7 @@ const BETWEEN_EPISODES_SECONDS: f64 = 0.5;
 /// after the other as a GIF in memory.
 pub fn episodes(
     mut env: Box<dyn Env>,
-    actor: Option<&GaussianActor>,
+    actor: Option<&dyn GaussianPolicy>,
     choice: ActionChoice,
     seed: u64,
     episodes: usize,

@@ -11,6 +11,39 @@ use tch::{CModule, Device, IValue, Kind, Tensor};
 use crate::actor::copy_to_slice;
 use crate::{GaussianActor, SnapshotError};
 
+/// Anything that maps observations to the pre-tanh Gaussian `(mean, log_std)`: our actor, or
+/// a loaded advisor (snapshot or TorchScript). What `eval` and `render` act with.
+pub trait GaussianPolicy {
+    fn obs_dim(&self) -> usize;
+    fn act_dim(&self) -> usize;
+    /// Writes `(mean, log_std)` for a row-major batch of observations.
+    fn gaussian_params(&self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]);
+}
+
+impl GaussianPolicy for GaussianActor {
+    fn obs_dim(&self) -> usize {
+        self.config.obs_dim
+    }
+    fn act_dim(&self) -> usize {
+        self.config.act_dim
+    }
+    fn gaussian_params(&self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
+        GaussianActor::gaussian_params(self, obs, mean, log_std)
+    }
+}
+
+impl GaussianPolicy for AdvisorPolicy {
+    fn obs_dim(&self) -> usize {
+        AdvisorPolicy::obs_dim(self)
+    }
+    fn act_dim(&self) -> usize {
+        AdvisorPolicy::act_dim(self)
+    }
+    fn gaussian_params(&self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
+        AdvisorPolicy::gaussian_params(self, obs, mean, log_std)
+    }
+}
+
 pub enum AdvisorPolicy {
     Native(GaussianActor),
     TorchScript {

@@ -17,7 +17,7 @@ mod scale;
 mod snapshot;
 
 pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers};
-pub use advisor::{AdvisorError, AdvisorPolicy};
+pub use advisor::{AdvisorError, AdvisorPolicy, GaussianPolicy};
 pub use device::parse_device;
 pub use flat::FlatParams;
 pub use scale::ActionScale;

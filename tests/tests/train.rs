@@ -92,6 +92,66 @@ fn a_run_leaves_every_artifact_and_evaluates() {
     assert!(eval["mean_return"].as_f64().unwrap() < 0.0);
     assert!(eval["std_return"].as_f64().unwrap() >= 0.0);
 
+    // The same actor exported as TorchScript evaluates to the same episodes.
+    let pt = dir.path().join("actor.pt");
+    run_ok(&[
+        "export",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--out",
+        pt.to_str().unwrap(),
+    ]);
+    let eval_pt = stdout_json(&run_ok(&[
+        "eval",
+        "--env",
+        "pendulum",
+        "--checkpoint",
+        pt.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--deterministic",
+        "--json",
+    ]));
+    let returns = |v: &serde_json::Value| -> Vec<f64> {
+        v["returns"].as_array().unwrap().iter().map(|r| r.as_f64().unwrap()).collect()
+    };
+    for (a, b) in returns(&eval).iter().zip(returns(&eval_pt)) {
+        assert!((a - b).abs() < 1e-3 * a.abs().max(1.0), "{a} vs {b}");
+    }
+
+    // The run's curve against episodes and against steps (window 1: the returns themselves).
+    let returns: Vec<f64> = rows.iter().map(|r| r[2].parse().unwrap()).collect();
+    for (axis, x_name) in [("episodes", "episode"), ("steps", "step")] {
+        let png = dir.path().join(format!("curve-{axis}.png"));
+        let (run_s, png_s) = (out.to_str().unwrap(), png.to_str().unwrap());
+        run_ok(&["plot", run_s, "--out", png_s, "--window", "1", "--x", axis]);
+        let mut table = csv::Reader::from_path(png.with_extension("csv")).unwrap();
+        assert_eq!(&table.headers().unwrap()[1], x_name);
+        let points: Vec<(f64, f64)> = table
+            .records()
+            .map(|r| {
+                let r = r.unwrap();
+                (r[1].parse().unwrap(), r[2].parse().unwrap())
+            })
+            .collect();
+        for &(x, mean) in &points {
+            // Episode k ended at step 200 k: the latest finished episode at step x.
+            let k = match axis {
+                "episodes" => x as usize,
+                _ => (x / 200.0).floor() as usize,
+            };
+            assert!(
+                (mean - returns[k - 1]).abs() < 1e-9,
+                "{axis} at {x}: {mean}"
+            );
+        }
+        let (first, last) = (points[0].0, points.last().unwrap().0);
+        match axis {
+            "episodes" => assert_eq!((first, last, points.len()), (1.0, 5.0, 5)),
+            _ => assert!(first == 200.0 && (last - 1000.0).abs() < 1e-6 && points.len() == 200),
+        }
+    }
+
     // A second run into the same folder is refused rather than mixed in.
     let again = run(&[
         "train",
