@@ -113,7 +113,12 @@ fn a_run_leaves_every_artifact_and_evaluates() {
         "--json",
     ]));
     let returns = |v: &serde_json::Value| -> Vec<f64> {
-        v["returns"].as_array().unwrap().iter().map(|r| r.as_f64().unwrap()).collect()
+        v["returns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r.as_f64().unwrap())
+            .collect()
     };
     for (a, b) in returns(&eval).iter().zip(returns(&eval_pt)) {
         assert!((a - b).abs() < 1e-3 * a.abs().max(1.0), "{a} vs {b}");
