@@ -221,7 +221,12 @@ fn bad_input_is_a_clear_error() {
         "--checkpoint",
         bogus.to_str().unwrap(),
     ]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("bad magic"));
+    // A file is either our snapshot or TorchScript; this is neither, and the error says so.
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not a selftransfer snapshot, and not loadable as TorchScript"),
+        "{err}"
+    );
 
     let out = run(&[
         "train",
