@@ -10,4 +10,6 @@ mod rollout;
 
 pub use acting::{Acting, ActingLoop, AdviceQuery, Advise, LearnerLink, StepAdvice};
 pub use policy::{ActionChoice, ActionSelector, ActionSource, Decision};
-pub use rollout::{EpisodeEnd, EvalSummary, Rollout, StepRecord, episode_seed, evaluate};
+pub use rollout::{
+    EpisodeEnd, EvalSummary, Rollout, StepRecord, episode_seed, evaluate, evaluate_traced,
+};

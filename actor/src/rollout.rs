@@ -145,6 +145,18 @@ pub fn evaluate(
     episodes: usize,
     seed: u64,
 ) -> EvalSummary {
+    evaluate_traced(env, actor, choice, episodes, seed, &mut |_, _| {})
+}
+
+/// [`evaluate`], calling `trace(episode, step)` on every step (e.g. to write a trajectory).
+pub fn evaluate_traced(
+    env: Box<dyn Env>,
+    actor: Option<&dyn GaussianPolicy>,
+    choice: ActionChoice,
+    episodes: usize,
+    seed: u64,
+    trace: &mut dyn FnMut(u64, &StepRecord),
+) -> EvalSummary {
     let mut rollout = Rollout::new(env, seed, 0);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut selector = ActionSelector::new(rollout.action.len());
@@ -152,7 +164,11 @@ pub fn evaluate(
     while returns.len() < episodes {
         let (obs, action) = rollout.obs_and_action_mut();
         selector.select(choice, actor, None, obs, &mut rng, action);
-        if let Some(end) = rollout.step(|r| r.episode_end) {
+        let episode = rollout.episode();
+        if let Some(end) = rollout.step(|r| {
+            trace(episode, r);
+            r.episode_end
+        }) {
             returns.push(end.episode_return);
             lengths.push(f64::from(end.length));
         }

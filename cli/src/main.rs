@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use selftransfer_actor::{ActionChoice, evaluate};
+use selftransfer_actor::{ActionChoice, evaluate, evaluate_traced};
 use selftransfer_policy::{GaussianActor, GaussianPolicy, parse_device};
 
 use crate::config::{TrainArgs, TrainConfig};
@@ -118,6 +118,10 @@ enum Command {
         deterministic: bool,
         #[arg(long, default_value = "cpu")]
         device: String,
+        /// Also write every step (episode, t, reward, observation before the step, action) to
+        /// this CSV file, e.g. to compare a policy's trajectory with another simulator's.
+        #[arg(long)]
+        trace: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -435,6 +439,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             deterministic,
             device,
+            trace,
             json,
         } => {
             if episodes == 0 {
@@ -444,7 +449,33 @@ fn run(cli: Cli) -> Result<()> {
             let env = selftransfer_envs::make(&env)?;
             let actor = load_policy(checkpoint.as_deref(), env.spec(), device)?;
             let choice = action_choice(random, zero, deterministic);
-            let summary = evaluate(env, actor.as_deref(), choice, episodes, seed);
+            let (mut rows, mut at) = (String::new(), (u64::MAX, 0u32));
+            let mut record = |episode: u64, r: &selftransfer_actor::StepRecord| {
+                if rows.is_empty() {
+                    let obs = (0..r.obs.len()).map(|i| format!(",obs{i}"));
+                    let act = (0..r.action.len()).map(|i| format!(",action{i}"));
+                    rows = format!("episode,t,reward{}\n", obs.chain(act).collect::<String>());
+                }
+                at = if at.0 == episode {
+                    (episode, at.1 + 1)
+                } else {
+                    (episode, 0)
+                };
+                rows.push_str(&format!("{episode},{},{}", at.1, r.reward));
+                for v in r.obs.iter().chain(r.action) {
+                    rows.push_str(&format!(",{v}"));
+                }
+                rows.push('\n');
+            };
+            let summary = if trace.is_some() {
+                evaluate_traced(env, actor.as_deref(), choice, episodes, seed, &mut record)
+            } else {
+                evaluate(env, actor.as_deref(), choice, episodes, seed)
+            };
+            if let Some(path) = &trace {
+                selftransfer_policy::io::write_atomic(path, rows.as_bytes())
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
             if json {
                 println!("{}", serde_json::to_string(&summary)?);
             } else {

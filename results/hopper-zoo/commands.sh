@@ -29,3 +29,7 @@ for pt in runs/hopper-zoo-s0.pt runs/hopper-zoo-s1.pt runs/pyb-sb3-s0/actor.pt; 
   $P results/hopper-zoo/eval_on_pybullet.py $pt
 done
 $P results/hopper-zoo/plot_vs_pybullet.py results/hopper-zoo/vs-pybullet.png
+# Step-by-step: the PyBullet policy's first episode (seed 100) on both simulators.
+$B eval --env hopper+time --checkpoint runs/pyb-sb3-s0/actor.pt --episodes 1 --seed 100 --deterministic \
+  --trace results/hopper-zoo/evals/sb3-s0-trace-on-rapier.csv
+$P results/hopper-zoo/eval_on_pybullet.py runs/pyb-sb3-s0/actor.pt results/hopper-zoo/evals/sb3-s0-trace-on-pybullet.csv

@@ -12,6 +12,9 @@ import torch
 from sb3_contrib.common.wrappers import TimeFeatureWrapper
 
 module = torch.jit.load(sys.argv[1])
+# Optional second argument: a CSV trace of the first episode, in `selftransfer eval --trace`'s
+# layout (episode, t, reward, observation before the step, action).
+trace = open(sys.argv[2], "w") if len(sys.argv) > 2 else None
 env = TimeFeatureWrapper(gym.make("HopperBulletEnv-v0"))
 returns, lengths, distances = [], [], []
 for episode in range(10):
@@ -24,7 +27,13 @@ for episode in range(10):
             out = module(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
         mean = out[0] if isinstance(out, tuple) else out[:, : out.shape[1] // 2]
         action = torch.tanh(mean)[0].numpy()
+        before = obs
         obs, reward, terminated, truncated, _ = env.step(action)
+        if trace and episode == 0:
+            if n == 0:
+                names = [f"obs{i}" for i in range(len(before))] + [f"action{i}" for i in range(len(action))]
+                trace.write("episode,t,reward," + ",".join(names) + "\n")
+            trace.write(",".join(map(str, [episode, n, reward, *before, *action])) + "\n")
         total, n, done = total + reward, n + 1, terminated or truncated
     returns.append(total)
     lengths.append(n)

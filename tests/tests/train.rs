@@ -101,6 +101,7 @@ fn a_run_leaves_every_artifact_and_evaluates() {
         "--out",
         pt.to_str().unwrap(),
     ]);
+    let trace = dir.path().join("trace.csv");
     let eval_pt = stdout_json(&run_ok(&[
         "eval",
         "--env",
@@ -110,8 +111,24 @@ fn a_run_leaves_every_artifact_and_evaluates() {
         "--episodes",
         "2",
         "--deterministic",
+        "--trace",
+        trace.to_str().unwrap(),
         "--json",
     ]));
+    // The trace holds every step: 2 episodes of 200, each reward, observation and action.
+    let mut steps = csv::Reader::from_path(&trace).unwrap();
+    let header: Vec<String> = steps.headers().unwrap().iter().map(str::to_owned).collect();
+    assert_eq!(
+        header,
+        ["episode", "t", "reward", "obs0", "obs1", "obs2", "action0"]
+    );
+    let steps: Vec<csv::StringRecord> = steps.records().map(Result::unwrap).collect();
+    assert_eq!(steps.len(), 400);
+    assert_eq!((&steps[399][0], &steps[399][1]), ("1", "199"));
+    let traced: f64 = steps[..200]
+        .iter()
+        .map(|r| r[2].parse::<f64>().unwrap())
+        .sum();
     let returns = |v: &serde_json::Value| -> Vec<f64> {
         v["returns"]
             .as_array()
@@ -123,6 +140,11 @@ fn a_run_leaves_every_artifact_and_evaluates() {
     for (a, b) in returns(&eval).iter().zip(returns(&eval_pt)) {
         assert!((a - b).abs() < 1e-3 * a.abs().max(1.0), "{a} vs {b}");
     }
+    let first = returns(&eval_pt)[0];
+    assert!(
+        (traced - first).abs() < 1e-6 * first.abs(),
+        "{traced} vs {first}"
+    );
 
     // The run's curve against episodes and against steps (window 1: the returns themselves).
     let returns: Vec<f64> = rows.iter().map(|r| r[2].parse().unwrap()).collect();
