@@ -621,3 +621,48 @@ async fn health_reflection_and_metrics_are_served() {
         "{text}"
     );
 }
+
+/// `bench advisor` (its own in-process server on a loopback port): closed loop, then a fixed
+/// offered rate, which the load generator must keep.
+#[test]
+fn bench_advisor_measures_closed_and_open_loop() {
+    let bench = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "bench",
+            "advisor",
+            "--env",
+            "pendulum",
+            "--candidates",
+            "64",
+            "--concurrency",
+            "4",
+            "--seconds",
+            "1",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = selftransfer_e2e::run_ok(&args);
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let closed = bench(&[]);
+    assert!(closed["offered_qps"].is_null());
+    assert_eq!(closed["errors"], 0);
+    assert!(closed["requests"].as_u64().unwrap() > 0);
+    let (p50, p99) = (
+        closed["p50_us"].as_u64().unwrap(),
+        closed["p99_us"].as_u64().unwrap(),
+    );
+    assert!(0 < p50 && p50 <= p99, "{closed}");
+
+    let open = bench(&["--rate", "200"]);
+    assert_eq!(open["offered_qps"], 200.0);
+    assert_eq!(open["errors"], 0);
+    // One second at 200/s: the schedule holds 200 requests (a caller still waiting at the end
+    // of the second stops, so a loaded machine may answer a few less).
+    let requests = open["requests"].as_u64().unwrap();
+    assert!((160..=200).contains(&requests), "{open}");
+
+    let bad = selftransfer_e2e::run(&["bench", "advisor", "--rate", "0", "--json"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("not a positive request rate"));
+}
