@@ -132,28 +132,26 @@ async fn case(
                     channels[task % channels.len()].clone(),
                 );
                 let (method, candidates) = (b.method as i32, b.candidates);
-                let mut scheduled =
-                    period.map(|p| begin + p.mul_f64(task as f64 / concurrency as f64));
+                // (next send time, period) of this caller's schedule, in open loop.
+                let mut schedule =
+                    period.map(|p| (begin + p.mul_f64(task as f64 / concurrency as f64), p));
                 tokio::spawn(async move {
                     let mut rng = rand::rngs::SmallRng::seed_from_u64(task as u64);
                     let (mut latencies_us, mut errors) = (Vec::new(), 0u64);
                     while Instant::now() < deadline {
-                        let blocked_since = match (scheduled.as_mut(), period) {
-                            (Some(at), Some(p)) => {
-                                let due = *at;
-                                *at += p;
-                                if due >= deadline {
-                                    break;
-                                }
-                                if Instant::now() < due {
-                                    tokio::time::sleep_until(due.into()).await;
-                                    None
-                                } else {
-                                    Some(due)
-                                }
+                        let mut blocked_since = None;
+                        if let Some((at, p)) = schedule.as_mut() {
+                            let due = *at;
+                            *at += *p;
+                            if due >= deadline {
+                                break;
                             }
-                            _ => None,
-                        };
+                            if Instant::now() < due {
+                                tokio::time::sleep_until(due.into()).await;
+                            } else {
+                                blocked_since = Some(due);
+                            }
+                        }
                         let request = pb::IntersectRequest {
                             observations: (0..states * obs_dim)
                                 .map(|_| rng.random_range(-1.0..1.0))

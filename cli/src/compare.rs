@@ -67,7 +67,7 @@ pub fn run(
             if !switch_episodes.contains(&episode) {
                 switch_episodes.push(episode);
             }
-            if let Some(row) = rows.get(switch as usize - 1) {
+            if let Some(row) = (switch as usize).checked_sub(1).and_then(|i| rows.get(i)) {
                 switch_steps.push(row.step as f64);
             }
         }

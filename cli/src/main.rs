@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use selftransfer_actor::{ActionChoice, evaluate, evaluate_traced};
+use selftransfer_actor::{ActionChoice, StepRecord, evaluate_traced};
 use selftransfer_policy::{GaussianActor, GaussianPolicy, parse_device};
 
 use crate::config::{TrainArgs, TrainConfig};
@@ -449,31 +449,21 @@ fn run(cli: Cli) -> Result<()> {
             let env = selftransfer_envs::make(&env)?;
             let actor = load_policy(checkpoint.as_deref(), env.spec(), device)?;
             let choice = action_choice(random, zero, deterministic);
-            let (mut rows, mut at) = (String::new(), (u64::MAX, 0u32));
-            let mut record = |episode: u64, r: &selftransfer_actor::StepRecord| {
-                if rows.is_empty() {
-                    let obs = (0..r.obs.len()).map(|i| format!(",obs{i}"));
-                    let act = (0..r.action.len()).map(|i| format!(",action{i}"));
-                    rows = format!("episode,t,reward{}\n", obs.chain(act).collect::<String>());
-                }
-                at = if at.0 == episode {
-                    (episode, at.1 + 1)
-                } else {
-                    (episode, 0)
-                };
-                rows.push_str(&format!("{episode},{},{}", at.1, r.reward));
-                for v in r.obs.iter().chain(r.action) {
-                    rows.push_str(&format!(",{v}"));
-                }
-                rows.push('\n');
-            };
-            let summary = if trace.is_some() {
-                evaluate_traced(env, actor.as_deref(), choice, episodes, seed, &mut record)
-            } else {
-                evaluate(env, actor.as_deref(), choice, episodes, seed)
-            };
-            if let Some(path) = &trace {
-                selftransfer_policy::io::write_atomic(path, rows.as_bytes())
+            let mut steps = trace.as_ref().map(|_| StepTrace::default());
+            let summary = evaluate_traced(
+                env,
+                actor.as_deref(),
+                choice,
+                episodes,
+                seed,
+                &mut |e, r| {
+                    if let Some(steps) = steps.as_mut() {
+                        steps.record(e, r);
+                    }
+                },
+            );
+            if let (Some(path), Some(steps)) = (&trace, steps) {
+                selftransfer_policy::io::write_atomic(path, steps.csv.as_bytes())
                     .with_context(|| format!("writing {}", path.display()))?;
             }
             if json {
@@ -770,6 +760,37 @@ fn load_policy(
         );
     }
     Ok(Some(policy))
+}
+
+/// `eval --trace`: one CSV row per step (episode, t, reward, observation before the step,
+/// action).
+#[derive(Default)]
+struct StepTrace {
+    csv: String,
+    /// The episode of the last row and its step index.
+    at: Option<(u64, u32)>,
+}
+
+impl StepTrace {
+    fn record(&mut self, episode: u64, r: &StepRecord) {
+        use std::fmt::Write;
+        if self.csv.is_empty() {
+            self.csv.push_str("episode,t,reward");
+            (0..r.obs.len()).for_each(|i| write!(self.csv, ",obs{i}").unwrap());
+            (0..r.action.len()).for_each(|i| write!(self.csv, ",action{i}").unwrap());
+            self.csv.push('\n');
+        }
+        let t = match self.at {
+            Some((e, t)) if e == episode => t + 1,
+            _ => 0,
+        };
+        self.at = Some((episode, t));
+        write!(self.csv, "{episode},{t},{}", r.reward).unwrap();
+        for v in r.obs.iter().chain(r.action) {
+            write!(self.csv, ",{v}").unwrap();
+        }
+        self.csv.push('\n');
+    }
 }
 
 fn positive_rate(s: &str) -> Result<f64, String> {

@@ -16,7 +16,7 @@ mod time_limit;
 mod vec_env;
 
 pub use pendulum::Pendulum;
-pub use registry::{EnvError, TIME_FEATURE_SUFFIX, all_names, make, names};
+pub use registry::{EnvError, TIME_FEATURE_SUFFIX, make, names};
 pub use scene::{Primitive, Scene};
 pub use space::BoxSpace;
 pub use time_feature::TimeFeature;

@@ -17,6 +17,7 @@ type Entry = (&'static str, &'static [&'static str], fn() -> Box<dyn Env>);
 pub const TIME_FEATURE_SUFFIX: &str = "+time";
 
 /// Each environment and its `+time` variant: `NAME+time` observes `1 - t / T` as well.
+/// (`concat!` takes only literals, so the suffix is spelled out here.)
 macro_rules! entries {
     ($(($name:literal, $alias:literal, $build:expr)),* $(,)?) => {
         &[$(
@@ -43,11 +44,6 @@ pub fn names() -> Vec<&'static str> {
         .map(|(name, _, _)| *name)
         .filter(|name| !name.ends_with(TIME_FEATURE_SUFFIX))
         .collect()
-}
-
-/// Every registered name, the `+time` variants included.
-pub fn all_names() -> Vec<&'static str> {
-    REGISTRY.iter().map(|(name, _, _)| *name).collect()
 }
 
 /// Builds an environment, wrapped in its time limit, by name or alias (case-insensitive).
