@@ -6,7 +6,7 @@ use rapier3d::math::{Rotation, Vector};
 use super::robot::{AliveRule, Robot, Shape};
 use super::walker::GRAVITY;
 use super::{CONTROL_DT, Walker, ant, halfcheetah, hopper, walker2d};
-use crate::{Env, Primitive, make};
+use crate::{Env, Primitive, Scene, make};
 
 type Build = fn() -> Walker;
 
@@ -604,4 +604,125 @@ fn a_non_finite_action_ends_the_episode_and_reset_recovers() {
             "{name}"
         );
     }
+}
+
+/// A Hopper with PyBullet's 4 substeps per control step, for golden checks of the dynamics.
+fn hopper_with_substeps(substeps: usize) -> Walker {
+    let mut robot = super::hopper::robot();
+    robot.substeps = substeps;
+    Walker::new(robot)
+}
+
+/// One control step of the Hopper in flight (lifted 0.5 m, every joint at −0.3 rad, at rest)
+/// under a constant action matches PyBullet 3.2.7's HopperBulletEnv-v0 from the same state
+/// (results/hopper-zoo/golden_step.py prints these values). With PyBullet's 4 substeps the
+/// joint angles, joint velocities and torso pitch agree to a few parts in a thousand; with our
+/// default 2 the velocities still agree within 2 % (the angles integrate one fewer
+/// semi-implicit substep, so they are checked only at 4).
+#[test]
+fn one_step_in_flight_matches_pybullet() {
+    // (action, joint angles after the step, joint velocities rad/s, torso pitch)
+    type Golden = ([f32; 3], [f32; 3], [f32; 3], f32);
+    const PYBULLET: [Golden; 4] = [
+        (
+            [2.0 / 3.0, 0.0, 0.0],
+            [-0.18425, -0.3621, -0.28465],
+            [11.2461, -5.9879, 1.4355],
+            0.06985,
+        ),
+        (
+            [0.0, 2.0 / 3.0, 0.0],
+            [-0.36252, -0.2261, -0.33072],
+            [-6.059, 7.2039, -3.0246],
+            -0.01994,
+        ),
+        (
+            [0.0, 0.0, 2.0 / 3.0],
+            [-0.28401, -0.32975, -0.23623],
+            [1.5435, -2.8648, 6.1614],
+            0.00369,
+        ),
+        (
+            [-0.66, 0.36, 0.33],
+            [-0.43879, -0.21302, -0.30157],
+            [-13.3678, 8.4534, -0.2272],
+            -0.07677,
+        ),
+    ];
+    for substeps in [4, 2] {
+        for (action, q, qdot, pitch) in PYBULLET {
+            let mut env = hopper_with_substeps(substeps);
+            let mut obs = reset(&mut env, 0);
+            env.displace_torso([0.0, 0.0, 0.5], 0.0);
+            env.set_joint_angles(&[-0.3; 3], &mut obs);
+            env.step(&action, &mut obs);
+            let context = format!("{substeps} substeps, action {action:?}: obs {obs:?}");
+            for i in 0..3 {
+                // obs holds 0.1·q̇ (spec §1.6 item 1).
+                let ours = 10.0 * obs[9 + 2 * i];
+                let scale = qdot.iter().map(|v| v.abs()).fold(0.0, f32::max);
+                let tolerance = if substeps == 4 { 0.005 } else { 0.02 };
+                assert!(
+                    (ours - qdot[i]).abs() < tolerance * scale,
+                    "q̇{i}: {ours} vs {}; {context}",
+                    qdot[i]
+                );
+                if substeps == 4 {
+                    let angle = env.joint_angles()[i];
+                    assert!(
+                        (angle - q[i]).abs() < 1e-3,
+                        "q{i}: {angle} vs {}; {context}",
+                        q[i]
+                    );
+                }
+            }
+            if substeps == 4 {
+                assert!(
+                    (obs[7] - pitch).abs() < 1e-3,
+                    "pitch {} vs {pitch}; {context}",
+                    obs[7]
+                );
+            }
+        }
+    }
+}
+
+/// The Hopper stands on its flat foot while an ankle torque tips the body forward: static
+/// friction must hold the foot where it landed, as in PyBullet, and the body must tip at
+/// PyBullet's rate. (Rapier's friction let the foot slide 33 cm here while the torso was the
+/// child of a fixed-based multibody joint and the link frames sat away from their COMs.)
+/// PyBullet values from results/hopper-zoo/replay_on_pybullet.py on the same state and actions.
+#[test]
+fn foot_holds_on_the_floor_under_an_ankle_torque_as_in_pybullet() {
+    let mut env = hopper();
+    let mut obs = reset(&mut env, 0);
+    // Thigh and knee just inside their upper limits (p = 0.98), foot level, at rest.
+    let ranges = env.joint_ranges();
+    let angles: Vec<f32> = [0.98, 0.98, 0.0]
+        .iter()
+        .zip(&ranges)
+        .map(|(p, [lo, hi])| 0.5 * (lo + hi) + 0.5 * p * (hi - lo))
+        .collect();
+    env.set_joint_angles(&angles, &mut obs);
+    let heel_x = |env: &Walker| {
+        let mut shapes = Vec::new();
+        env.primitives(&mut shapes);
+        match shapes.last() {
+            Some(Primitive::Capsule { a, .. }) => a[0],
+            other => panic!("the foot is the last capsule: {other:?}"),
+        }
+    };
+    let mut landed_at = 0.0;
+    for t in 0..39 {
+        let action = if t < 10 { [0.0; 3] } else { [0.0, 0.0, -0.3] };
+        env.step(&action, &mut obs);
+        if t == 9 {
+            landed_at = heel_x(&env);
+        }
+    }
+    let slide = heel_x(&env) - landed_at;
+    assert!(slide.abs() < 0.01, "the foot slid {slide} m");
+    // After 39 steps PyBullet shows pitch −0.2556 and the foot at p = −0.3262.
+    assert!((obs[7] + 0.2556).abs() < 0.03, "pitch {}", obs[7]);
+    assert!((obs[12] + 0.3262).abs() < 0.03, "foot p {}", obs[12]);
 }

@@ -66,6 +66,8 @@ struct LinkBody {
     /// Principal inertia and the rotation of its principal frame relative to the body.
     inertia: Vector,
     inertia_frame: Rotation,
+    /// World position of the body frame's origin at the zero pose (the link's COM).
+    origin: Vector,
 }
 
 /// How a joint limit currently treats a violation (spec §6.3, rapier notes §2).
@@ -141,6 +143,7 @@ impl Walker {
             num_solver_iterations: robot.substeps,
             ..IntegrationParameters::default()
         };
+
         let Built {
             world,
             links,
@@ -210,9 +213,57 @@ impl Walker {
             .collect()
     }
 
+    /// Puts the joints at `angles` (rad, action order) at rest, as PyBullet's
+    /// `resetJointState` does, keeping the torso's pose, and rewrites `obs`; the reward's
+    /// potential restarts from the new pose. For golden tests against PyBullet and open-loop
+    /// replays from a constructed state.
+    pub fn set_joint_angles(&mut self, angles: &[f32], obs: &mut [f32]) {
+        assert_eq!(angles.len(), self.joints.len(), "one angle per joint");
+        let restoring = restoring_limit_softness(self.substep_dt());
+        let (mb, _) = self
+            .world
+            .multibody_joints
+            .get_mut(self.torso_joint)
+            .expect("the torso is in the multibody");
+        for (joint, &angle) in self.joints.iter_mut().zip(angles) {
+            let now = hinge_angle(mb, joint.link_id);
+            mb.link_mut(joint.link_id)
+                .unwrap()
+                .joint
+                .apply_displacement(&[angle - now]);
+            joint.limit_mode = LimitMode::Restoring;
+        }
+        mb.generalized_velocity_mut().fill(0.0);
+        mb.forward_kinematics(&self.world.bodies, false);
+        mb.update_rigid_bodies(&mut self.world.bodies, true);
+        for joint in &self.joints {
+            let link = mb.link_mut(joint.link_id).unwrap();
+            link.joint.data.softness = restoring;
+        }
+        self.update_limit_modes();
+        self.read_joints();
+        let state = self.torso_state();
+        self.potential = reward::potential(state.body_xy, f64::from(CONTROL_DT));
+        self.write_observation(&state, obs);
+    }
+
+    /// Height of the robot's lowest point above the floor (negative: sunk into it), from the
+    /// colliders' current poses.
+    pub fn lowest_point_z(&self) -> f32 {
+        self.links
+            .iter()
+            .flat_map(|l| self.world.bodies[l.handle].colliders())
+            .map(|&c| self.world.colliders[c].compute_aabb().mins.z)
+            .fold(f32::INFINITY, f32::min)
+    }
+
     /// Rapier substeps per control step.
     pub fn substeps(&self) -> usize {
         self.robot.substeps
+    }
+
+    fn substep_dt(&self) -> f32 {
+        CONTROL_DT / self.substeps() as f32
     }
 
     /// Joint ranges `[lo, hi]` in rad, in action order.
@@ -237,12 +288,16 @@ impl Walker {
     /// `pitch` rad about +y through its COM, keeping the joint angles; the next step's reward
     /// and termination see the new pose. For tests on constructed states.
     pub fn displace_torso(&mut self, offset: [f32; 3], pitch: f32) {
+        let mut offset = Vector::from(offset);
+        if self.robot.root == Root::Planar {
+            offset.y = 0.0;
+        }
         let torso = self.links[0].handle;
         let com = self.world.bodies[torso].center_of_mass();
         let pose = *self.world.bodies[torso].position();
         let tilt = Rotation::from_axis_angle(Vector::Y, pitch);
         // Rotate about the COM, then translate.
-        let new_pose = Pose::from_translation(com + Vector::from(offset))
+        let new_pose = Pose::from_translation(com + offset)
             * Pose::from_rotation(tilt)
             * Pose::from_translation(-com)
             * pose;
@@ -251,21 +306,12 @@ impl Walker {
             multibody_joints,
             ..
         } = &mut self.world;
-        let (mb, link_id) = multibody_joints
+        let (mb, _) = multibody_joints
             .get_mut(self.torso_joint)
             .expect("the torso is in the multibody");
-        match self.robot.root {
-            Root::Floating => {
-                bodies[torso].set_position(new_pose, false);
-                mb.forward_kinematics(bodies, true);
-            }
-            Root::Planar => {
-                // The planar root's coordinates are x, z and the pitch about the torso COM.
-                let root = &mut mb.link_mut(link_id).unwrap().joint;
-                root.apply_displacement(&[offset[0], offset[2], pitch]);
-                mb.forward_kinematics(bodies, false);
-            }
-        }
+        // The torso is the multibody's floating root for every robot.
+        bodies[torso].set_position(new_pose, false);
+        mb.forward_kinematics(bodies, true);
         mb.update_rigid_bodies(bodies, true);
     }
 
@@ -308,7 +354,7 @@ impl Walker {
     /// Switches each joint limit between pushing back and sticking, by the depth of its
     /// violation at the start of the step (spec §6.3 option (b); rapier notes §2).
     fn update_limit_modes(&mut self) {
-        let restoring = restoring_limit_softness(CONTROL_DT / self.robot.substeps as f32);
+        let restoring = restoring_limit_softness(self.substep_dt());
         let (mb, _) = self
             .world
             .multibody_joints
@@ -357,8 +403,8 @@ impl Walker {
         // body_x, body_y: the mean over the N parts and the floor at the origin (spec §6.1).
         let mut sum = [0.0f64; 2];
         for part in &self.robot.parts {
-            let body = &bodies[self.links[part.link].handle];
-            let p = *body.position() * Vector::from(part.point);
+            let link = &self.links[part.link];
+            let p = *bodies[link.handle].position() * (Vector::from(part.point) - link.origin);
             sum[0] += f64::from(p.x);
             sum[1] += f64::from(p.y);
         }
@@ -495,17 +541,29 @@ fn build_world(robot: &Robot) -> Built {
         &mut world.bodies,
     );
 
-    // Every body frame coincides with the world frame at the zero pose, so the spec's world
-    // coordinates serve as local ones.
+    // Every body frame sits at its link's COM with the world's axes at the zero pose, so a
+    // spec point p (world, zero pose) is p − origin in its link's frame.
     let mut links = Vec::with_capacity(robot.links.len());
     for link in &robot.links {
-        let mass = link
+        let world_mass = link
             .mass
             .iter()
             .map(|m| MassProperties::new(m.com.into(), m.mass, m.inertia.into()))
             .fold(MassProperties::default(), |acc, m| acc + m);
+        let origin = if world_mass.mass() > 0.0 {
+            world_mass.local_com
+        } else {
+            Vector::ZERO
+        };
+        let mass = link
+            .mass
+            .iter()
+            .map(|m| MassProperties::new(Vector::from(m.com) - origin, m.mass, m.inertia.into()))
+            .fold(MassProperties::default(), |acc, m| acc + m);
+        let local = |p: [f32; 3]| Vector::from(p) - origin;
         let handle = world.bodies.insert(
             RigidBodyBuilder::dynamic()
+                .translation(origin)
                 .additional_mass_properties(mass)
                 .can_sleep(false)
                 .allow_fast_rotation(true),
@@ -513,10 +571,10 @@ fn build_world(robot: &Robot) -> Built {
         for shape in &link.shapes {
             let builder = match *shape {
                 Shape::Capsule { a, b, radius } => {
-                    ColliderBuilder::capsule_from_endpoints(a.into(), b.into(), radius)
+                    ColliderBuilder::capsule_from_endpoints(local(a), local(b), radius)
                 }
                 Shape::Sphere { center, radius } => {
-                    ColliderBuilder::ball(radius).translation(center.into())
+                    ColliderBuilder::ball(radius).translation(local(center))
                 }
             };
             world.colliders.insert_with_parent(
@@ -543,30 +601,33 @@ fn build_world(robot: &Robot) -> Built {
             mass: mass.mass(),
             inertia: mass.principal_inertia(),
             inertia_frame: mass.principal_inertia_local_frame,
+            origin,
         });
     }
 
     let torso = links[0].handle;
     let mut torso_joint = None;
     if robot.root == Root::Planar {
-        // A fixed anchor, then x-slide, z-slide and y-hinge in one joint about the torso COM.
+        // The torso is the multibody's floating root, held in the x–z plane by an impulse
+        // joint (x-slide, z-slide and y-hinge about the torso COM). A fixed-based multibody
+        // root joint instead makes rapier's contact friction give way (docs/ENVIRONMENTS.md).
         let anchor = world.bodies.insert(RigidBodyBuilder::fixed());
         let com = world.bodies[torso].center_of_mass();
         let planar = GenericJointBuilder::new(
             JointAxesMask::LIN_Y | JointAxesMask::ANG_X | JointAxesMask::ANG_Z,
         )
         .local_anchor1(com)
-        .local_anchor2(com)
+        .local_anchor2(com - links[0].origin)
         .contacts_enabled(false);
-        torso_joint = world.multibody_joints.insert(anchor, torso, planar, true);
+        world.impulse_joints.insert(anchor, torso, planar, true);
     }
     let mut joints = Vec::with_capacity(robot.num_joints());
     for (i, hinge) in robot.hinges() {
         let parent = links[robot.links[i].parent].handle;
         let child = links[i].handle;
         let revolute = RevoluteJointBuilder::new(Vector::from(hinge.axis).normalize())
-            .local_anchor1(hinge.anchor.into())
-            .local_anchor2(hinge.anchor.into())
+            .local_anchor1(Vector::from(hinge.anchor) - links[robot.links[i].parent].origin)
+            .local_anchor2(Vector::from(hinge.anchor) - links[i].origin)
             .limits(hinge.range)
             .softness(restoring_limit_softness(CONTROL_DT / robot.substeps as f32))
             .contacts_enabled(false);
@@ -714,7 +775,8 @@ impl Scene for Walker {
     fn primitives(&self, out: &mut Vec<Primitive>) {
         for (link, body) in self.robot.links.iter().zip(&self.links) {
             let pose = *self.world.bodies[body.handle].position();
-            let world = |p: [f32; 3]| -> [f32; 3] { (pose * Vector::from(p)).into() };
+            let world =
+                |p: [f32; 3]| -> [f32; 3] { (pose * (Vector::from(p) - body.origin)).into() };
             for shape in &link.shapes {
                 out.push(match *shape {
                     Shape::Capsule { a, b, radius } => Primitive::Capsule {
