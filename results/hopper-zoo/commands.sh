@@ -33,3 +33,23 @@ $P results/hopper-zoo/plot_vs_pybullet.py results/hopper-zoo/vs-pybullet.png
 $B eval --env hopper+time --checkpoint runs/pyb-sb3-s0/actor.pt --episodes 1 --seed 100 --deterministic \
   --trace results/hopper-zoo/evals/sb3-s0-trace-on-rapier.csv
 $P results/hopper-zoo/eval_on_pybullet.py runs/pyb-sb3-s0/actor.pt results/hopper-zoo/evals/sb3-s0-trace-on-pybullet.csv
+
+# Session 7: the open-loop A/B that found the sliding foot, and SAC after the fix.
+# Replay a trace of ours on PyBullet from the same joint angles, then ours on PyBullet's trace:
+$P results/hopper-zoo/replay_on_pybullet.py results/hopper-zoo/evals/sb3-s0-trace-on-rapier.csv /tmp/pyb.csv
+cargo run --release -p selftransfer-envs --example replay -- hopper /tmp/pyb.csv 26
+$P results/hopper-zoo/golden_step.py          # the values of the envs golden test
+B=~/.cache/selftransfer/exp-bin/selftransfer
+for seed in 0 1; do
+  out=runs/hopper-fix-zoo-s$seed
+  ( $B train --env hopper+time --method sac --preset zoo --seed $seed --steps 100000 --threads 1 \
+      --checkpoint-every-steps 20000 --out $out --json > $out.json
+    $B eval --env hopper+time --checkpoint $out --episodes 10 --seed 100 --deterministic --json > $out-eval.json
+    $B train --resume $out --steps 200000 --threads 1 --json > $out-200k.json
+    $B eval --env hopper+time --checkpoint $out --episodes 10 --seed 100 --deterministic --json \
+      > $out-200k-eval.json ) &
+done
+wait
+(cd results/hopper-zoo && $P plot_after_fix.py after-fix.png)
+$B render --env hopper+time --checkpoint runs/hopper-fix-zoo-s0 --deterministic --seed 101 --max-steps 300 \
+  --frame-every 3 --size 256x192 --out docs/hopper-sac-zoo-200k.gif
