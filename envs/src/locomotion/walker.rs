@@ -219,27 +219,22 @@ impl Walker {
     /// replays from a constructed state.
     pub fn set_joint_angles(&mut self, angles: &[f32], obs: &mut [f32]) {
         assert_eq!(angles.len(), self.joints.len(), "one angle per joint");
-        let restoring = restoring_limit_softness(self.substep_dt());
         let (mb, _) = self
             .world
             .multibody_joints
             .get_mut(self.torso_joint)
             .expect("the torso is in the multibody");
-        for (joint, &angle) in self.joints.iter_mut().zip(angles) {
+        for (joint, &angle) in self.joints.iter().zip(angles) {
             let now = hinge_angle(mb, joint.link_id);
             mb.link_mut(joint.link_id)
                 .unwrap()
                 .joint
                 .apply_displacement(&[angle - now]);
-            joint.limit_mode = LimitMode::Restoring;
         }
         mb.generalized_velocity_mut().fill(0.0);
         mb.forward_kinematics(&self.world.bodies, false);
         mb.update_rigid_bodies(&mut self.world.bodies, true);
-        for joint in &self.joints {
-            let link = mb.link_mut(joint.link_id).unwrap();
-            link.joint.data.softness = restoring;
-        }
+        // Each limit's mode follows the new depth of its violation.
         self.update_limit_modes();
         self.read_joints();
         let state = self.torso_state();
