@@ -11,6 +11,7 @@ use tch::Device;
 
 pub struct SacBench {
     pub precision: selftransfer_policy::Precision,
+    pub backward: selftransfer_learner::Backward,
     pub obs_dim: usize,
     pub act_dim: usize,
     pub batch_size: usize,
@@ -25,8 +26,10 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         buffer_size: 100_000,
         update_after: 0,
         precision: b.precision,
+        backward: b.backward,
         ..SacConfig::default()
     };
+    cfg.validate().map_err(anyhow::Error::msg)?;
     let scale = ActionScale::new(vec![-1.0; b.act_dim], vec![1.0; b.act_dim]);
     let mut learner = Learner::new(cfg, b.obs_dim, scale, 0, Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
@@ -72,6 +75,7 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "threads": tch::get_num_threads(),
         // What the learner ran with, not what was asked for.
         "precision": learner.sac.config.precision,
+        "backward": if learner.sac.manual_backward() { "manual" } else { "autograd" },
     }))
 }
 

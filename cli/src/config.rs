@@ -203,6 +203,10 @@ pub struct SacArgs {
     /// Arithmetic of the hidden-to-hidden layers in updates: f32 or bf16 (mixed precision).
     #[arg(long, help_heading = "SAC")]
     pub precision: Option<selftransfer_policy::Precision>,
+    /// Gradients of an update: auto (manual where it applies: f32 on the CPU), manual (the
+    /// chain rule written out) or autograd (libtorch's).
+    #[arg(long, help_heading = "SAC")]
+    pub backward: Option<selftransfer_learner::Backward>,
     /// Hidden widths, e.g. 256,256.
     #[arg(long, value_delimiter = ',', help_heading = "SAC")]
     pub hidden: Option<Vec<usize>>,
@@ -225,7 +229,9 @@ impl SacArgs {
             update_after,
             updates_per_step
         );
-        set!(actor_lr, critic_lr, alpha_lr, init_alpha, hidden, precision);
+        set!(
+            actor_lr, critic_lr, alpha_lr, init_alpha, hidden, precision, backward
+        );
         if let Some(v) = self.target_entropy {
             c.target_entropy = Some(v);
         }

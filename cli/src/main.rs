@@ -343,6 +343,9 @@ enum BenchCommand {
         /// f32 or bf16 hidden layers.
         #[arg(long, default_value = "f32")]
         precision: selftransfer_policy::Precision,
+        /// Gradients: auto (manual for f32 on the CPU), manual or autograd.
+        #[arg(long, default_value = "auto")]
+        backward: selftransfer_learner::Backward,
         /// Accepted for symmetry with the other benches; output is always JSON.
         #[arg(long)]
         json: bool,
@@ -709,6 +712,7 @@ fn run(cli: Cli) -> Result<()> {
                 updates,
                 threads,
                 precision,
+                backward,
                 json: _,
             } => {
                 if threads > 0 {
@@ -721,6 +725,7 @@ fn run(cli: Cli) -> Result<()> {
                     warmup,
                     updates,
                     precision,
+                    backward,
                 })?;
                 println!("{result}");
             }

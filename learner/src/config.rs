@@ -65,6 +65,34 @@ pub struct SacConfig {
     /// Arithmetic of the hidden-to-hidden layers in updates: `f32` or `bf16` (mixed precision,
     /// f32 master weights; fast on CPUs with AMX). Acting always runs in f32.
     pub precision: Precision,
+    /// How the gradients of an update are computed: `manual` (the chain rule written out,
+    /// learner/src/grads.rs; f32 on the CPU only), `autograd` (libtorch's), or `auto`
+    /// (manual where it applies). Both give the same gradients up to f32 rounding.
+    pub backward: Backward,
+}
+
+/// How an update's gradients are computed (see [`SacConfig::backward`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backward {
+    #[default]
+    Auto,
+    Autograd,
+    Manual,
+}
+
+impl std::str::FromStr for Backward {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "autograd" => Ok(Self::Autograd),
+            "manual" => Ok(Self::Manual),
+            _ => Err(format!(
+                "unknown backward {s:?}: expected auto, autograd or manual"
+            )),
+        }
+    }
 }
 
 impl Default for SacConfig {
@@ -91,6 +119,7 @@ impl SacConfig {
             hidden: vec![256, 256],
             adam_eps: 1e-8,
             precision: Precision::F32,
+            backward: Backward::Auto,
         };
         match preset {
             Preset::Sb3 => sb3,
@@ -149,6 +178,10 @@ impl SacConfig {
         check(
             !self.hidden.is_empty() && self.hidden.iter().all(|&h| h > 0),
             "hidden widths must be positive",
+        )?;
+        check(
+            self.backward != Backward::Manual || self.precision == Precision::F32,
+            "backward = manual computes f32 gradients: use precision f32 or backward auto",
         )?;
         Ok(())
     }

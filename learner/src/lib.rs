@@ -9,13 +9,14 @@ pub mod checkpoint;
 mod config;
 mod critic;
 pub mod dpd;
+mod grads;
 mod learner;
 mod replay;
 mod sac;
 mod self_transfer;
 
 pub use adam::Adam;
-pub use config::{Preset, SacConfig};
+pub use config::{Backward, Preset, SacConfig};
 pub use critic::TwinCritic;
 pub use dpd::{DistillStats, Distiller, DpdConfig, TeacherBatch};
 pub use learner::{Counters, Learner};

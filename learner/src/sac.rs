@@ -17,11 +17,11 @@
 use rand::Rng;
 use rand_distr::StandardNormal;
 use selftransfer_policy::distribution::{log_prob_from_pre_tanh, rsample};
-use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_seed};
+use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, Precision, with_torch_seed};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::ScalarAdam;
-use crate::{Adam, Batch, SacConfig, TwinCritic};
+use crate::{Adam, Backward, Batch, SacConfig, TwinCritic, grads};
 
 /// Scalars of one update (read back only when asked for: each costs a synchronisation).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -94,15 +94,24 @@ impl Sac {
         self.log_alpha.exp()
     }
 
-    fn draw_noise(&mut self, rows: i64, rng: &mut impl Rng) -> (Tensor, Tensor) {
+    /// Draws the reparameterisation noise of one update into `self.noise`: `[B, act_dim]` for
+    /// `a~ ~ pi(.|s)`, then as much for `a' ~ pi(.|s')`.
+    fn draw_noise(&mut self, rows: i64, rng: &mut impl Rng) {
         let act = self.actor.config.act_dim as i64;
         self.noise.clear();
         self.noise
             .extend((0..2 * rows * act).map(|_| rng.sample::<f32, _>(StandardNormal)));
-        let eps = Tensor::from_slice(&self.noise)
-            .view([2, rows, act])
-            .to_device(self.actor.device());
-        (eps.get(0), eps.get(1))
+    }
+
+    /// Whether updates use the hand-written gradients (`grads.rs`) rather than autograd.
+    pub fn manual_backward(&self) -> bool {
+        match self.config.backward {
+            Backward::Manual => true,
+            Backward::Autograd => false,
+            Backward::Auto => {
+                self.config.precision == Precision::F32 && self.actor.device() == Device::Cpu
+            }
+        }
     }
 
     /// One gradient update of critics, actor and temperature, then the Polyak step.
@@ -113,8 +122,63 @@ impl Sac {
         want_stats: bool,
     ) -> Option<UpdateStats> {
         let rows = batch.reward.size()[0];
-        let (eps_now, eps_next) = self.draw_noise(rows, rng);
+        self.draw_noise(rows, rng);
         let alpha = self.alpha();
+        let g = if self.manual_backward() {
+            grads::gradients(&grads::Inputs {
+                actor: &self.actor.layers_as(Precision::F32),
+                critic: &self.critic.layers_as(Precision::F32),
+                target: &self.critic_target.layers_as(Precision::F32),
+                batch,
+                noise: &self.noise,
+                alpha,
+                gamma: self.config.gamma,
+            })
+        } else {
+            self.autograd_gradients(batch, alpha, want_stats)
+        };
+        self.actor_opt
+            .step_grads(&mut self.actor.params.flat, &g.actor);
+        self.critic_opt
+            .step_grads(&mut self.critic.params.flat, &g.critic);
+
+        // L_alpha = -log_alpha E[log pi + H_target], so dL/dlog_alpha = -E[log pi + H_target].
+        let alpha_grad = -(g.mean_log_pi + self.target_entropy);
+        let old_log_alpha = self.log_alpha;
+        self.log_alpha = self.alpha_opt.step(
+            self.log_alpha,
+            alpha_grad,
+            self.config.alpha_lr,
+            self.config.adam_eps,
+        );
+        self.critic
+            .polyak_into(&mut self.critic_target, self.config.tau);
+
+        want_stats.then(|| UpdateStats {
+            critic_loss: g.critic_loss,
+            actor_loss: g.actor_loss,
+            alpha_loss: old_log_alpha * alpha_grad,
+            alpha,
+            entropy: -g.mean_log_pi,
+            q_mean: g.q_mean,
+        })
+    }
+
+    /// The update's gradients by autograd, with the noise of the last `draw_noise` (the
+    /// reference for `grads::gradients`, and the path for bf16 and accelerators). The losses
+    /// are read back only when `want_stats` (each read is a synchronisation on a GPU).
+    pub(crate) fn autograd_gradients(
+        &self,
+        batch: &Batch,
+        alpha: f64,
+        want_stats: bool,
+    ) -> grads::Gradients {
+        let rows = batch.reward.size()[0];
+        let act = self.actor.config.act_dim as i64;
+        let eps = Tensor::from_slice(&self.noise)
+            .view([2, rows, act])
+            .to_device(self.actor.device());
+        let (eps_now, eps_next) = (eps.get(0), eps.get(1));
         let (gamma, precision) = (self.config.gamma, self.config.precision);
 
         // Weights in the update's precision, cast once and shared by the passes below.
@@ -152,34 +216,23 @@ impl Sac {
             .iter()
             .chain(&self.critic.params.params)
             .collect();
-        let grads = Tensor::run_backward(&[&critic_loss + &actor_loss], &inputs, false, false);
-        let (actor_grads, critic_grads) = grads.split_at(n_actor);
-        self.actor_opt
-            .step_grads(&mut self.actor.params.flat, actor_grads);
-        self.critic_opt
-            .step_grads(&mut self.critic.params.flat, critic_grads);
-
-        // L_alpha = -log_alpha E[log pi + H_target], so dL/dlog_alpha = -E[log pi + H_target].
-        let mean_log_pi = log_pi.mean(Kind::Float).double_value(&[]);
-        let alpha_grad = -(mean_log_pi + self.target_entropy);
-        let old_log_alpha = self.log_alpha;
-        self.log_alpha = self.alpha_opt.step(
-            self.log_alpha,
-            alpha_grad,
-            self.config.alpha_lr,
-            self.config.adam_eps,
-        );
-        self.critic
-            .polyak_into(&mut self.critic_target, self.config.tau);
-
-        want_stats.then(|| UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
-            alpha_loss: old_log_alpha * alpha_grad,
-            alpha,
-            entropy: -mean_log_pi,
-            q_mean: q.mean(Kind::Float).double_value(&[]),
-        })
+        let mut grads = Tensor::run_backward(&[&critic_loss + &actor_loss], &inputs, false, false);
+        let critic = grads.split_off(n_actor);
+        let read = |t: &Tensor| {
+            if want_stats {
+                t.double_value(&[])
+            } else {
+                f64::NAN
+            }
+        };
+        grads::Gradients {
+            actor: grads,
+            critic,
+            mean_log_pi: log_pi.mean(Kind::Float).double_value(&[]),
+            critic_loss: read(&critic_loss),
+            actor_loss: read(&actor_loss),
+            q_mean: read(&q.mean(Kind::Float)),
+        }
     }
 
     /// Every tensor of the agent (networks, temperature, optimiser moments) by name.
@@ -254,6 +307,166 @@ mod tests {
             seed,
             Device::Cpu,
         )
+    }
+
+    /// A random batch of `rows` transitions; a third of them terminal.
+    fn random_batch(rows: usize, obs_dim: usize, act_dim: usize, seed: i64) -> Batch {
+        tch::manual_seed(seed);
+        let opts = (Kind::Float, Device::Cpu);
+        let n = rows as i64;
+        Batch {
+            obs: Tensor::randn([n, obs_dim as i64], opts),
+            action: Tensor::rand([n, act_dim as i64], opts) * 2.0 - 1.0,
+            reward: Tensor::randn([n], opts),
+            next_obs: Tensor::randn([n, obs_dim as i64], opts),
+            terminated: Tensor::arange(n, opts)
+                .remainder(3)
+                .eq(0)
+                .to_kind(Kind::Float),
+        }
+    }
+
+    #[test]
+    fn manual_gradients_equal_autograd() {
+        // Several depths and action sizes; in the last case two log-std outputs are pushed
+        // past the clamp (their gradient must vanish in both).
+        for (case, (hidden, obs_dim, act_dim, rows)) in [
+            (vec![16, 16], 3, 2, 8),
+            (vec![8], 2, 1, 5),
+            (vec![12, 8, 10], 4, 3, 16),
+            (vec![16, 16], 3, 3, 8),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let cfg = SacConfig {
+                hidden: hidden.clone(),
+                gamma: 0.9,
+                ..SacConfig::default()
+            };
+            let scale = ActionScale::new(vec![-1.0; act_dim], vec![1.0; act_dim]);
+            let mut agent = Sac::new(cfg, obs_dim, scale, case as u64, Device::Cpu);
+            agent.log_alpha = 0.3f64.ln();
+            if case == 3 {
+                // The head's bias is the last parameter: log-std units 1 and 2 saturate.
+                let bias = agent.actor.params.params.last().unwrap();
+                tch::no_grad(|| {
+                    let _ = bias.narrow(0, 4, 2).shallow_clone().fill_(40.0);
+                });
+            }
+            let batch = random_batch(rows, obs_dim, act_dim, 10 + case as i64);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(case as u64);
+            agent.draw_noise(rows as i64, &mut rng);
+            let auto = agent.autograd_gradients(&batch, agent.alpha(), true);
+            let manual = grads::gradients(&grads::Inputs {
+                actor: &agent.actor.layers_as(Precision::F32),
+                critic: &agent.critic.layers_as(Precision::F32),
+                target: &agent.critic_target.layers_as(Precision::F32),
+                batch: &batch,
+                noise: &agent.noise,
+                alpha: agent.alpha(),
+                gamma: 0.9,
+            });
+            let pairs = auto.actor.iter().zip(&manual.actor).map(|p| ("actor", p));
+            let pairs = pairs.chain(
+                auto.critic
+                    .iter()
+                    .zip(&manual.critic)
+                    .map(|p| ("critic", p)),
+            );
+            for (i, (net, (a, m))) in pairs.enumerate() {
+                assert_eq!(a.size(), m.size(), "case {case}, {net} grad {i}");
+                let scale = a.abs().max().double_value(&[]).max(1e-3);
+                let diff = (a - m).abs().max().double_value(&[]);
+                assert!(
+                    diff < 1e-4 * scale,
+                    "case {case}: {net} grad {i} differs by {diff} (scale {scale})"
+                );
+                assert!(
+                    scale > 1e-3 || net == "critic",
+                    "case {case}: {net} {i} is zero"
+                );
+            }
+            if case == 3 {
+                let head_bias = manual.actor.last().unwrap();
+                let clamped: Vec<f32> = Vec::try_from(head_bias.narrow(0, 4, 2)).unwrap();
+                assert_eq!(clamped, [0.0, 0.0], "clamped log std passes no gradient");
+            }
+            for (a, m, what) in [
+                (auto.mean_log_pi, manual.mean_log_pi, "mean log pi"),
+                (auto.critic_loss, manual.critic_loss, "critic loss"),
+                (auto.actor_loss, manual.actor_loss, "actor loss"),
+                (auto.q_mean, manual.q_mean, "q mean"),
+            ] {
+                assert!(
+                    (a - m).abs() < 1e-4 * (1.0 + a.abs()),
+                    "case {case}: {what} {a} vs {m}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn manual_and_autograd_updates_train_alike() {
+        // Same seed, same data: after 30 updates both paths hold nearly the same weights.
+        let run = |backward: Backward| {
+            let cfg = SacConfig {
+                hidden: vec![16, 16],
+                backward,
+                ..SacConfig::default()
+            };
+            let mut agent = Sac::new(
+                cfg,
+                3,
+                ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
+                5,
+                Device::Cpu,
+            );
+            assert_eq!(agent.manual_backward(), backward == Backward::Manual);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            for k in 0..30 {
+                agent.update(&random_batch(32, 3, 2, k), &mut rng, false);
+            }
+            agent
+        };
+        let run_none = || {
+            let cfg = SacConfig {
+                hidden: vec![16, 16],
+                ..SacConfig::default()
+            };
+            Sac::new(
+                cfg,
+                3,
+                ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
+                5,
+                Device::Cpu,
+            )
+        };
+        let (a, m) = (run(Backward::Autograd), run(Backward::Manual));
+        let init = run_none();
+        for (x, y, x0) in [
+            (
+                &a.actor.params.flat,
+                &m.actor.params.flat,
+                &init.actor.params.flat,
+            ),
+            (
+                &a.critic.params.flat,
+                &m.critic.params.flat,
+                &init.critic.params.flat,
+            ),
+        ] {
+            // Adam steps by about lr per step whatever the gradient's size, so a gradient near
+            // zero whose sign rounds differently moves a weight apart: compare on average.
+            let diff = (x - y).abs().mean(Kind::Float).double_value(&[]);
+            let moved = (x - x0).abs().mean(Kind::Float).double_value(&[]);
+            assert!(moved > 1e-3, "the weights moved {moved}");
+            assert!(
+                diff < 1e-2 * moved,
+                "weights drifted apart by {diff} (moved {moved})"
+            );
+        }
+        assert!((a.log_alpha - m.log_alpha).abs() < 1e-5);
     }
 
     #[test]
