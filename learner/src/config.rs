@@ -66,8 +66,8 @@ pub struct SacConfig {
     /// f32 master weights; fast on CPUs with AMX). Acting always runs in f32.
     pub precision: Precision,
     /// How the gradients of an update are computed: `manual` (the chain rule written out,
-    /// learner/src/grads.rs; f32 on the CPU only), `autograd` (libtorch's), or `auto`
-    /// (manual where it applies). Both give the same gradients up to f32 rounding.
+    /// learner/src/grads.rs), `autograd` (libtorch's), or `auto` (manual on the CPU, autograd
+    /// on accelerators). Both give the same gradients up to rounding.
     pub backward: Backward,
 }
 
@@ -178,10 +178,6 @@ impl SacConfig {
         check(
             !self.hidden.is_empty() && self.hidden.iter().all(|&h| h > 0),
             "hidden widths must be positive",
-        )?;
-        check(
-            self.backward != Backward::Manual || self.precision == Precision::F32,
-            "backward = manual computes f32 gradients: use precision f32 or backward auto",
         )?;
         Ok(())
     }

@@ -1,14 +1,16 @@
-//! The gradients of one SAC update, written out by hand (f32 on the CPU).
+//! The gradients of one SAC update, written out by hand (CPU; f32 or bf16 matrix products).
 //!
 //! Autograd records every op of the three losses and replays a backward node for each; at
 //! SAC's sizes on a CPU (batch 256, 256-wide layers) the per-op cost of that (dispatch,
 //! allocation, OpenMP fork and join on small tensors, gradient accumulation) is a large share of
 //! an update. Here the backward pass is the chain rule spelled out: the matrix products go
 //! to libtorch, the small per-action arithmetic (tanh squashing, log-probabilities, the
-//! Bellman target, the min of the twin critics) runs in plain Rust over the batch. The
-//! forward passes are also merged: one actor pass over `[s; s']` and one critic pass over
-//! `[(s, a); (s, a~)]`, whose two halves never mix (rows are independent), so the critics'
-//! weight gradients take the first half only and the action gradient the second.
+//! Bellman target, the min of the twin critics) runs in plain Rust over the batch.
+//!
+//! The work splits into two chains that share nothing but the weights and `a'`: the policy
+//! chain (one actor pass over `[s; s']`, the critics at `(s, a~)`, `L_pi`'s backward through
+//! the critics' inputs to the actor's parameters) and the critic chain (the critics at `(s, a)`,
+//! the targets at `(s', a')`, `L_Q`'s backward to the critics' parameters).
 //!
 //! With `u = mean + std eps`, `y = tanh u` and `log pi = sum_k (-eps_k^2/2 - log std_k
 //! - log sqrt(2 pi) - log(1 - y_k^2))` (the z-score of `u` is `eps` for every parameter value,
@@ -23,8 +25,8 @@
 //!   dL_pi / d log std_k = dL_pi / d mean_k * std_k eps_k - alpha / B
 //!
 //! (zero where `log std` was clamped). `L_Q = mean_{j,b} (Q_j(s, a) - y_b)^2` gives
-//! `dL_Q / dQ_j(s_b, a_b) = (Q_j - y_b) / B`. The test at the bottom checks every gradient
-//! against autograd's.
+//! `dL_Q / dQ_j(s_b, a_b) = (Q_j - y_b) / B`. A test in `sac.rs` checks every gradient against
+//! autograd's.
 
 use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Kind, Tensor};
@@ -65,9 +67,25 @@ fn softplus(x: f32) -> f32 {
     if x > 20.0 { x } else { x.exp().ln_1p() }
 }
 
-/// A contiguous f32 tensor's values.
+/// A tensor's values as f32.
 fn values(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(&t.contiguous().view([-1])).expect("an f32 tensor")
+    Vec::<f32>::try_from(&t.to_kind(Kind::Float).contiguous().view([-1]))
+        .expect("a CPU tensor of floats")
+}
+
+/// Values from Rust as a `shape` tensor of `kind` (the update's precision).
+fn tensor(v: &[f32], shape: &[i64], kind: Kind) -> Tensor {
+    Tensor::from_slice(v).view(shape).to_kind(kind)
+}
+
+/// The kind of the layers' weights: the precision of the update's matrix products.
+fn kind_of(layers: &[(Tensor, Tensor)]) -> Kind {
+    layers[0].0.kind()
+}
+
+/// A gradient for the optimiser: f32 and contiguous whatever the update's precision.
+fn f32_grad(t: Tensor) -> Tensor {
+    t.to_kind(Kind::Float).contiguous()
 }
 
 /// The squashed Gaussian's samples and log-probabilities for each row of the head's output.
@@ -119,7 +137,7 @@ fn forward_keep(
     layers: &[(Tensor, Tensor)],
     linear: impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor,
 ) -> Vec<Tensor> {
-    let mut acts = vec![x];
+    let mut acts = vec![x.to_kind(kind_of(layers))];
     for (i, (w, b)) in layers.iter().enumerate() {
         let z = linear(acts.last().unwrap(), w, b);
         acts.push(if i + 1 < layers.len() { z.relu() } else { z });
@@ -135,36 +153,178 @@ fn critic_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     b.baddbmm(h, w, 1, 1)
 }
 
+/// The gradients of one update: the policy chain, then the critic chain. (Run side by side on
+/// two threads with one libtorch thread each, they took 150-224 updates/s against 247-326 for
+/// this order with two libtorch threads, on the 2-core machine of session 8: its two cores slow
+/// each other down by a third when both multiply matrices.)
 pub(crate) fn gradients(inp: &Inputs) -> Gradients {
-    tch::no_grad(|| gradients_no_grad(inp))
+    let policy_in = PolicyChain {
+        actor: inp.actor,
+        critic: inp.critic,
+        obs: &inp.batch.obs,
+        next_obs: &inp.batch.next_obs,
+        noise: inp.noise,
+        alpha: inp.alpha as f32,
+    };
+    let (policy, critic) = tch::no_grad(|| {
+        let (policy, next) = policy_in.run();
+        (policy, critic_chain(inp, next))
+    });
+    Gradients {
+        actor: policy.grads,
+        critic: critic.grads,
+        mean_log_pi: policy.mean_log_pi,
+        critic_loss: critic.loss,
+        actor_loss: policy.loss,
+        q_mean: critic.q_mean,
+    }
 }
 
-fn gradients_no_grad(inp: &Inputs) -> Gradients {
+/// What the policy chain hands the critic chain: `a' ~ pi(.|s')` (`[B, d]`) and
+/// `log pi(a'|s')`.
+struct NextActions {
+    y: Vec<f32>,
+    log_pi: Vec<f32>,
+}
+
+/// The policy chain: the actor over `[s; s']` (handing `a'` to the critic chain), the critics
+/// at `(s, a~)`, and the backward pass of `L_pi` to the actor's parameters.
+struct PolicyChain<'a> {
+    actor: &'a [(Tensor, Tensor)],
+    critic: &'a [(Tensor, Tensor)],
+    obs: &'a Tensor,
+    next_obs: &'a Tensor,
+    noise: &'a [f32],
+    alpha: f32,
+}
+
+struct PolicyOut {
+    grads: Vec<Tensor>,
+    mean_log_pi: f64,
+    loss: f64,
+}
+
+impl PolicyChain<'_> {
+    fn run(self) -> (PolicyOut, NextActions) {
+        let b = self.obs.size()[0] as usize;
+        let d = self.noise.len() / (2 * b);
+        let (alpha, inv_b) = (self.alpha, 1.0 / b as f32);
+
+        let acts = forward_keep(
+            Tensor::cat(&[self.obs, self.next_obs], 0),
+            self.actor,
+            actor_linear,
+        );
+        let sq = squash(&values(acts.last().unwrap()), self.noise, d);
+
+        // min_j Q_j(s, a~), and dL_pi/dQ_j = -1/B on the smaller critic (split evenly on a
+        // tie, as autograd's amin does).
+        let kind = kind_of(self.actor);
+        let y_pi = Tensor::from_slice(&sq.y[..b * d]).view([b as i64, d as i64]);
+        let critic_acts = forward_keep(
+            Tensor::cat(&[self.obs, &y_pi], 1)
+                .unsqueeze(0)
+                .expand([2, b as i64, -1], false),
+            self.critic,
+            critic_linear,
+        );
+        let q = values(critic_acts.last().unwrap()); // [2, B]
+        let mut dq = vec![0.0f32; 2 * b];
+        let mut loss = 0.0f64;
+        for i in 0..b {
+            let (q1, q2) = (q[i], q[b + i]);
+            let (w1, w2) = match q1.partial_cmp(&q2) {
+                Some(std::cmp::Ordering::Less) => (1.0, 0.0),
+                Some(std::cmp::Ordering::Greater) => (0.0, 1.0),
+                _ => (0.5, 0.5),
+            };
+            dq[i] = -w1 * inv_b;
+            dq[b + i] = -w2 * inv_b;
+            loss += f64::from(alpha * sq.log_pi[i] - q1.min(q2));
+        }
+
+        // dL_pi/da~ through the critics (inputs only: their weights get no gradient from L_pi),
+        // both critics summed (the min's weights are in dq).
+        let mut dz = tensor(&dq, &[2, b as i64, 1], kind);
+        for l in (1..self.critic.len()).rev() {
+            let w = &self.critic[l].0;
+            dz = critic_acts[l].threshold_backward(&dz.bmm(&w.transpose(1, 2)), 0.0);
+        }
+        let w0 = &self.critic[0].0;
+        let w_action = w0.narrow(1, w0.size()[1] - d as i64, d as i64);
+        let d_action = values(&dz.bmm(&w_action.transpose(1, 2)).sum_dim_intlist(
+            [0i64].as_slice(),
+            false,
+            Kind::Float,
+        )); // [B, d]
+
+        // The actor's head, rows of s only, then its trunk.
+        let mut d_head = vec![0.0f32; b * 2 * d];
+        for i in 0..b {
+            for k in 0..d {
+                let ik = i * d + k;
+                let y = sq.y[ik];
+                let d_mean = inv_b * 2.0 * alpha * y + d_action[ik] * (1.0 - y * y);
+                d_head[i * 2 * d + k] = d_mean;
+                d_head[i * 2 * d + d + k] = if sq.log_std_free[ik] {
+                    d_mean * sq.std_eps[ik] - alpha * inv_b
+                } else {
+                    0.0
+                };
+            }
+        }
+        let mut dz = tensor(&d_head, &[b as i64, 2 * d as i64], kind);
+        let n_layers = self.actor.len();
+        let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
+        for l in (0..n_layers).rev() {
+            let input = acts[l].narrow(0, 0, b as i64);
+            grads[2 * l] = f32_grad(dz.tr().mm(&input));
+            grads[2 * l + 1] = dz.sum_dim_intlist([0i64].as_slice(), false, Kind::Float);
+            if l > 0 {
+                dz = input.threshold_backward(&dz.mm(&self.actor[l].0), 0.0);
+            }
+        }
+        let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+        let next = NextActions {
+            y: sq.y[b * d..].to_vec(),
+            log_pi: sq.log_pi[b..].to_vec(),
+        };
+        let out = PolicyOut {
+            grads,
+            mean_log_pi,
+            loss: loss / b as f64,
+        };
+        (out, next)
+    }
+}
+
+struct CriticOut {
+    grads: Vec<Tensor>,
+    loss: f64,
+    q_mean: f64,
+}
+
+/// The critic chain: the critics at `(s, a)`, the Bellman target from the policy chain's `a'`,
+/// and the backward pass of `L_Q` to the critics' parameters.
+fn critic_chain(inp: &Inputs, next: NextActions) -> CriticOut {
     let batch = inp.batch;
     let b = batch.reward.size()[0] as usize;
     let d = batch.action.size()[1] as usize;
     let (alpha, gamma) = (inp.alpha as f32, inp.gamma as f32);
-    let inv_b = 1.0 / b as f32;
+    let expand = |x: Tensor| x.unsqueeze(0).expand([2, b as i64, -1], false);
 
-    // Actor over [s; s'] (rows 0..B, then B..2B), then the squashed samples a~ and a'.
-    let actor_acts = forward_keep(
-        Tensor::cat(&[&batch.obs, &batch.next_obs], 0),
-        inp.actor,
-        actor_linear,
+    let acts = forward_keep(
+        expand(Tensor::cat(&[&batch.obs, &batch.action], 1)),
+        inp.critic,
+        critic_linear,
     );
-    let head = values(actor_acts.last().unwrap());
-    let sq = squash(&head, inp.noise, d);
-    let y_of = |rows: std::ops::Range<usize>| {
-        Tensor::from_slice(&sq.y[rows.start * d..rows.end * d])
-            .view([(rows.len()) as i64, d as i64])
-    };
+    let q = values(acts.last().unwrap()); // [2, B]
 
-    // Bellman target y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
+    // y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
+    let a_next = Tensor::from_slice(&next.y).view([b as i64, d as i64]);
     let q_next = values(
         forward_keep(
-            Tensor::cat(&[&batch.next_obs, &y_of(b..2 * b)], 1)
-                .unsqueeze(0)
-                .expand([2, b as i64, -1], false),
+            expand(Tensor::cat(&[&batch.next_obs, &a_next], 1)),
             inp.target,
             critic_linear,
         )
@@ -172,118 +332,35 @@ fn gradients_no_grad(inp: &Inputs) -> Gradients {
         .unwrap(),
     );
     let (reward, done) = (values(&batch.reward), values(&batch.terminated));
-    let target: Vec<f32> = (0..b)
-        .map(|i| {
-            let soft_v = q_next[i].min(q_next[b + i]) - alpha * sq.log_pi[b + i];
-            reward[i] + gamma * (1.0 - done[i]) * soft_v
-        })
-        .collect();
 
-    // Critics over [(s, a); (s, a~)]: Q for L_Q, then Q(s, a~) for L_pi.
-    let critic_in = Tensor::cat(
-        &[
-            Tensor::cat(&[&batch.obs, &batch.action], 1),
-            Tensor::cat(&[&batch.obs, &y_of(0..b)], 1),
-        ],
-        0,
-    );
-    let rows2 = 2 * b as i64;
-    let critic_acts = forward_keep(
-        critic_in.unsqueeze(0).expand([2, rows2, -1], false),
-        inp.critic,
-        critic_linear,
-    );
-    let q = values(critic_acts.last().unwrap()); // [2, 2B]
-    let at = |j: usize, row: usize| q[j * 2 * b + row];
-
-    // dL/dQ: (Q_j - y) / B on the first half; on the second, -1/B to the smaller critic
-    // (split evenly on a tie, as autograd's amin does).
-    let mut dq = vec![0.0f32; 2 * 2 * b];
-    let (mut critic_loss, mut actor_loss, mut q_sum) = (0.0f64, 0.0f64, 0.0f64);
+    // dL_Q/dQ_j(s_i, a_i) = (Q_j - y_i) / B.
+    let mut dq = vec![0.0f32; 2 * b];
+    let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
     for i in 0..b {
+        let soft_v = q_next[i].min(q_next[b + i]) - alpha * next.log_pi[i];
+        let y = reward[i] + gamma * (1.0 - done[i]) * soft_v;
         for j in 0..2 {
-            let err = at(j, i) - target[i];
-            dq[j * 2 * b + i] = err * inv_b;
-            critic_loss += f64::from(err * err);
-            q_sum += f64::from(at(j, i));
+            let err = q[j * b + i] - y;
+            dq[j * b + i] = err / b as f32;
+            loss += f64::from(err * err);
+            q_sum += f64::from(q[j * b + i]);
         }
-        let (q1, q2) = (at(0, b + i), at(1, b + i));
-        let (w1, w2) = match q1.partial_cmp(&q2) {
-            Some(std::cmp::Ordering::Less) => (1.0, 0.0),
-            Some(std::cmp::Ordering::Greater) => (0.0, 1.0),
-            _ => (0.5, 0.5),
-        };
-        dq[b + i] = -w1 * inv_b;
-        dq[2 * b + b + i] = -w2 * inv_b;
-        actor_loss += f64::from(alpha * sq.log_pi[i] - q1.min(q2));
     }
-    let dq = Tensor::from_slice(&dq).view([2, rows2, 1]);
 
-    // Critic backward. Weight gradients from the first half's rows only.
-    let first = |t: &Tensor| t.narrow(1, 0, b as i64);
     let n_layers = inp.critic.len();
-    let mut critic_grads = (0..2 * n_layers).map(|_| Tensor::new()).collect::<Vec<_>>();
-    let mut dz = dq;
-    let mut d_action = None;
+    let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
+    let mut dz = tensor(&dq, &[2, b as i64, 1], kind_of(inp.critic));
     for l in (0..n_layers).rev() {
-        let (w, _) = &inp.critic[l];
-        let input = &critic_acts[l];
-        let dz_first = first(&dz);
-        critic_grads[2 * l] = first(input).transpose(1, 2).bmm(&dz_first);
-        critic_grads[2 * l + 1] = dz_first.sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+        let input = &acts[l];
+        grads[2 * l] = f32_grad(input.transpose(1, 2).bmm(&dz));
+        grads[2 * l + 1] = dz.sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
         if l > 0 {
-            dz = input.threshold_backward(&dz.bmm(&w.transpose(1, 2)), 0.0);
-        } else {
-            // dQ/da~ through the action columns of the first layer, both critics summed (the
-            // min's weights are already in dz).
-            let w_action = w.narrow(1, (w.size()[1] as usize - d) as i64, d as i64);
-            let second = dz.narrow(1, b as i64, b as i64);
-            d_action = Some(values(
-                &second.bmm(&w_action.transpose(1, 2)).sum_dim_intlist(
-                    [0i64].as_slice(),
-                    false,
-                    Kind::Float,
-                ),
-            ));
+            dz = input.threshold_backward(&dz.bmm(&inp.critic[l].0.transpose(1, 2)), 0.0);
         }
     }
-    let d_action = d_action.expect("at least one critic layer"); // dL_pi/dy, [B, d]
-
-    // Actor backward, rows 0..B: the head's gradient, then the trunk.
-    let mut d_head = vec![0.0f32; b * 2 * d];
-    for i in 0..b {
-        for k in 0..d {
-            let ik = i * d + k;
-            let y = sq.y[ik];
-            let d_mean = inv_b * 2.0 * alpha * y + d_action[ik] * (1.0 - y * y);
-            d_head[i * 2 * d + k] = d_mean;
-            d_head[i * 2 * d + d + k] = if sq.log_std_free[ik] {
-                d_mean * sq.std_eps[ik] - alpha * inv_b
-            } else {
-                0.0
-            };
-        }
-    }
-    let mut dz = Tensor::from_slice(&d_head).view([b as i64, 2 * d as i64]);
-    let n_layers = inp.actor.len();
-    let mut actor_grads = (0..2 * n_layers).map(|_| Tensor::new()).collect::<Vec<_>>();
-    for l in (0..n_layers).rev() {
-        let (w, _) = &inp.actor[l];
-        let input = actor_acts[l].narrow(0, 0, b as i64);
-        actor_grads[2 * l] = dz.tr().mm(&input);
-        actor_grads[2 * l + 1] = dz.sum_dim_intlist([0i64].as_slice(), false, Kind::Float);
-        if l > 0 {
-            dz = input.threshold_backward(&dz.mm(w), 0.0);
-        }
-    }
-
-    let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-    Gradients {
-        actor: actor_grads,
-        critic: critic_grads,
-        mean_log_pi,
-        critic_loss: critic_loss / (2 * b) as f64,
-        actor_loss: actor_loss / b as f64,
+    CriticOut {
+        grads,
+        loss: loss / (2 * b) as f64,
         q_mean: q_sum / (2 * b) as f64,
     }
 }

@@ -17,7 +17,7 @@
 use rand::Rng;
 use rand_distr::StandardNormal;
 use selftransfer_policy::distribution::{log_prob_from_pre_tanh, rsample};
-use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, Precision, with_torch_seed};
+use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_seed};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::ScalarAdam;
@@ -69,6 +69,11 @@ impl Sac {
                 TwinCritic::new(obs_dim, act_dim, &config.hidden, device),
             )
         });
+        if config.backward == Backward::Manual && device != Device::Cpu {
+            tracing::warn!(
+                "backward = manual runs on the CPU only: updates on {device:?} use autograd"
+            );
+        }
         tch::no_grad(|| {
             critic_target
                 .params
@@ -106,11 +111,9 @@ impl Sac {
     /// Whether updates use the hand-written gradients (`grads.rs`) rather than autograd.
     pub fn manual_backward(&self) -> bool {
         match self.config.backward {
-            Backward::Manual => true,
+            Backward::Manual => self.actor.device() == Device::Cpu,
             Backward::Autograd => false,
-            Backward::Auto => {
-                self.config.precision == Precision::F32 && self.actor.device() == Device::Cpu
-            }
+            Backward::Auto => self.actor.device() == Device::Cpu,
         }
     }
 
@@ -125,10 +128,11 @@ impl Sac {
         self.draw_noise(rows, rng);
         let alpha = self.alpha();
         let g = if self.manual_backward() {
+            let precision = self.config.precision;
             grads::gradients(&grads::Inputs {
-                actor: &self.actor.layers_as(Precision::F32),
-                critic: &self.critic.layers_as(Precision::F32),
-                target: &self.critic_target.layers_as(Precision::F32),
+                actor: &self.actor.layers_as(precision),
+                critic: &self.critic.layers_as(precision),
+                target: &self.critic_target.layers_as(precision),
                 batch,
                 noise: &self.noise,
                 alpha,
@@ -335,13 +339,22 @@ mod tests {
             (vec![8], 2, 1, 5),
             (vec![12, 8, 10], 4, 3, 16),
             (vec![16, 16], 3, 3, 8),
+            (vec![64, 64], 5, 3, 32),
         ]
         .into_iter()
         .enumerate()
         {
+            // The last case runs the matrix products in bf16 (8 significant bits): both paths
+            // round differently, so it is held to 2^-5 of each gradient's scale.
+            let (precision, tol) = if case == 4 {
+                (Precision::Bf16, 1.0 / 32.0)
+            } else {
+                (Precision::F32, 1e-4)
+            };
             let cfg = SacConfig {
                 hidden: hidden.clone(),
                 gamma: 0.9,
+                precision,
                 ..SacConfig::default()
             };
             let scale = ActionScale::new(vec![-1.0; act_dim], vec![1.0; act_dim]);
@@ -359,9 +372,9 @@ mod tests {
             agent.draw_noise(rows as i64, &mut rng);
             let auto = agent.autograd_gradients(&batch, agent.alpha(), true);
             let manual = grads::gradients(&grads::Inputs {
-                actor: &agent.actor.layers_as(Precision::F32),
-                critic: &agent.critic.layers_as(Precision::F32),
-                target: &agent.critic_target.layers_as(Precision::F32),
+                actor: &agent.actor.layers_as(precision),
+                critic: &agent.critic.layers_as(precision),
+                target: &agent.critic_target.layers_as(precision),
                 batch: &batch,
                 noise: &agent.noise,
                 alpha: agent.alpha(),
@@ -378,8 +391,9 @@ mod tests {
                 assert_eq!(a.size(), m.size(), "case {case}, {net} grad {i}");
                 let scale = a.abs().max().double_value(&[]).max(1e-3);
                 let diff = (a - m).abs().max().double_value(&[]);
+                assert_eq!(m.kind(), Kind::Float);
                 assert!(
-                    diff < 1e-4 * scale,
+                    diff < tol * scale,
                     "case {case}: {net} grad {i} differs by {diff} (scale {scale})"
                 );
                 assert!(
@@ -399,7 +413,7 @@ mod tests {
                 (auto.q_mean, manual.q_mean, "q mean"),
             ] {
                 assert!(
-                    (a - m).abs() < 1e-4 * (1.0 + a.abs()),
+                    (a - m).abs() < tol * (1.0 + a.abs()),
                     "case {case}: {what} {a} vs {m}"
                 );
             }
