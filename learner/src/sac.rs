@@ -298,6 +298,7 @@ mod tests {
     use super::*;
     use crate::{ReplayBuffer, Transition};
     use rand::SeedableRng;
+    use selftransfer_policy::Precision;
 
     fn sac(seed: u64) -> Sac {
         let cfg = SacConfig {
