@@ -12,9 +12,9 @@
 //! the critics' inputs to the actor's parameters) and the critic chain (the critics at `(s, a)`,
 //! the targets at `(s', a')`, `L_Q`'s backward to the critics' parameters).
 //!
-//! With `u = mean + std eps`, `y = tanh u` and `log pi = sum_k (-eps_k^2/2 - log std_k
-//! - log sqrt(2 pi) - log(1 - y_k^2))` (the z-score of `u` is `eps` for every parameter value,
-//! so it carries no gradient):
+//! With `u = mean + std eps`, `y = tanh u` and
+//! `log pi = sum_k (-eps_k^2/2 - log std_k - log sqrt(2 pi) - log(1 - y_k^2))`
+//! (the z-score of `u` is `eps` for every parameter value, so it carries no gradient):
 //!
 //!   d log pi / d mean_k    = 2 y_k
 //!   d log pi / d log std_k = -1 + 2 y_k std_k eps_k
