@@ -28,6 +28,7 @@
 //! `dL_Q / dQ_j(s_b, a_b) = (Q_j - y_b) / B`. A test in `sac.rs` checks every gradient against
 //! autograd's.
 
+use selftransfer_policy::distribution::LOG_SQRT_2PI;
 use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Kind, Tensor};
 
@@ -59,8 +60,6 @@ pub(crate) struct Inputs<'a> {
     pub alpha: f64,
     pub gamma: f64,
 }
-
-const LOG_SQRT_2PI: f32 = 0.918_938_5;
 
 /// `ln(1 + e^x)` as PyTorch's softplus computes it (linear above 20).
 fn softplus(x: f32) -> f32 {
@@ -119,7 +118,7 @@ fn squash(head: &[f32], noise: &[f32], d: usize) -> Squashed {
             let u = mean[k] + std_eps;
             // log(1 - tanh^2 u) = 2 (ln 2 - u - softplus(-2u)), finite for every u.
             let log_det = 2.0 * (std::f32::consts::LN_2 - u - softplus(-2.0 * u));
-            log_pi += -0.5 * eps * eps - log_std - LOG_SQRT_2PI - log_det;
+            log_pi += -0.5 * eps * eps - log_std - LOG_SQRT_2PI as f32 - log_det;
             s.y.push(u.tanh());
             s.std_eps.push(std_eps);
             s.log_std_free
@@ -158,17 +157,9 @@ fn critic_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
 /// this order with two libtorch threads, on the 2-core machine of session 8: its two cores slow
 /// each other down by a third when both multiply matrices.)
 pub(crate) fn gradients(inp: &Inputs) -> Gradients {
-    let policy_in = PolicyChain {
-        actor: inp.actor,
-        critic: inp.critic,
-        obs: &inp.batch.obs,
-        next_obs: &inp.batch.next_obs,
-        noise: inp.noise,
-        alpha: inp.alpha as f32,
-    };
     let (policy, critic) = tch::no_grad(|| {
-        let (policy, next) = policy_in.run();
-        (policy, critic_chain(inp, next))
+        let (policy, samples) = policy_chain(inp);
+        (policy, critic_chain(inp, &samples))
     });
     Gradients {
         actor: policy.grads,
@@ -180,122 +171,98 @@ pub(crate) fn gradients(inp: &Inputs) -> Gradients {
     }
 }
 
-/// What the policy chain hands the critic chain: `a' ~ pi(.|s')` (`[B, d]`) and
-/// `log pi(a'|s')`.
-struct NextActions {
-    y: Vec<f32>,
-    log_pi: Vec<f32>,
-}
-
-/// The policy chain: the actor over `[s; s']` (handing `a'` to the critic chain), the critics
-/// at `(s, a~)`, and the backward pass of `L_pi` to the actor's parameters.
-struct PolicyChain<'a> {
-    actor: &'a [(Tensor, Tensor)],
-    critic: &'a [(Tensor, Tensor)],
-    obs: &'a Tensor,
-    next_obs: &'a Tensor,
-    noise: &'a [f32],
-    alpha: f32,
-}
-
 struct PolicyOut {
     grads: Vec<Tensor>,
     mean_log_pi: f64,
     loss: f64,
 }
 
-impl PolicyChain<'_> {
-    fn run(self) -> (PolicyOut, NextActions) {
-        let b = self.obs.size()[0] as usize;
-        let d = self.noise.len() / (2 * b);
-        let (alpha, inv_b) = (self.alpha, 1.0 / b as f32);
+/// The policy chain: the actor over `[s; s']`, the critics at `(s, a~)`, and the backward pass
+/// of `L_pi` to the actor's parameters. Also returns the squashed samples of all `2B` rows: the
+/// critic chain's target uses those of `s'` (rows `B..2B`).
+fn policy_chain(inp: &Inputs) -> (PolicyOut, Squashed) {
+    let (obs, next_obs) = (&inp.batch.obs, &inp.batch.next_obs);
+    let b = obs.size()[0] as usize;
+    let d = inp.noise.len() / (2 * b);
+    let (alpha, inv_b) = (inp.alpha as f32, 1.0 / b as f32);
 
-        let acts = forward_keep(
-            Tensor::cat(&[self.obs, self.next_obs], 0),
-            self.actor,
-            actor_linear,
-        );
-        let sq = squash(&values(acts.last().unwrap()), self.noise, d);
+    let acts = forward_keep(Tensor::cat(&[obs, next_obs], 0), inp.actor, actor_linear);
+    let sq = squash(&values(acts.last().unwrap()), inp.noise, d);
 
-        // min_j Q_j(s, a~), and dL_pi/dQ_j = -1/B on the smaller critic (split evenly on a
-        // tie, as autograd's amin does).
-        let kind = kind_of(self.actor);
-        let y_pi = Tensor::from_slice(&sq.y[..b * d]).view([b as i64, d as i64]);
-        let critic_acts = forward_keep(
-            Tensor::cat(&[self.obs, &y_pi], 1)
-                .unsqueeze(0)
-                .expand([2, b as i64, -1], false),
-            self.critic,
-            critic_linear,
-        );
-        let q = values(critic_acts.last().unwrap()); // [2, B]
-        let mut dq = vec![0.0f32; 2 * b];
-        let mut loss = 0.0f64;
-        for i in 0..b {
-            let (q1, q2) = (q[i], q[b + i]);
-            let (w1, w2) = match q1.partial_cmp(&q2) {
-                Some(std::cmp::Ordering::Less) => (1.0, 0.0),
-                Some(std::cmp::Ordering::Greater) => (0.0, 1.0),
-                _ => (0.5, 0.5),
-            };
-            dq[i] = -w1 * inv_b;
-            dq[b + i] = -w2 * inv_b;
-            loss += f64::from(alpha * sq.log_pi[i] - q1.min(q2));
-        }
-
-        // dL_pi/da~ through the critics (inputs only: their weights get no gradient from L_pi),
-        // both critics summed (the min's weights are in dq).
-        let mut dz = tensor(&dq, &[2, b as i64, 1], kind);
-        for l in (1..self.critic.len()).rev() {
-            let w = &self.critic[l].0;
-            dz = critic_acts[l].threshold_backward(&dz.bmm(&w.transpose(1, 2)), 0.0);
-        }
-        let w0 = &self.critic[0].0;
-        let w_action = w0.narrow(1, w0.size()[1] - d as i64, d as i64);
-        let d_action = values(&dz.bmm(&w_action.transpose(1, 2)).sum_dim_intlist(
-            [0i64].as_slice(),
-            false,
-            Kind::Float,
-        )); // [B, d]
-
-        // The actor's head, rows of s only, then its trunk.
-        let mut d_head = vec![0.0f32; b * 2 * d];
-        for i in 0..b {
-            for k in 0..d {
-                let ik = i * d + k;
-                let y = sq.y[ik];
-                let d_mean = inv_b * 2.0 * alpha * y + d_action[ik] * (1.0 - y * y);
-                d_head[i * 2 * d + k] = d_mean;
-                d_head[i * 2 * d + d + k] = if sq.log_std_free[ik] {
-                    d_mean * sq.std_eps[ik] - alpha * inv_b
-                } else {
-                    0.0
-                };
-            }
-        }
-        let mut dz = tensor(&d_head, &[b as i64, 2 * d as i64], kind);
-        let n_layers = self.actor.len();
-        let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
-        for l in (0..n_layers).rev() {
-            let input = acts[l].narrow(0, 0, b as i64);
-            grads[2 * l] = f32_grad(dz.tr().mm(&input));
-            grads[2 * l + 1] = dz.sum_dim_intlist([0i64].as_slice(), false, Kind::Float);
-            if l > 0 {
-                dz = input.threshold_backward(&dz.mm(&self.actor[l].0), 0.0);
-            }
-        }
-        let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-        let next = NextActions {
-            y: sq.y[b * d..].to_vec(),
-            log_pi: sq.log_pi[b..].to_vec(),
+    // min_j Q_j(s, a~), and dL_pi/dQ_j = -1/B on the smaller critic (split evenly on a
+    // tie, as autograd's amin does).
+    let kind = kind_of(inp.actor);
+    let y_pi = Tensor::from_slice(&sq.y[..b * d]).view([b as i64, d as i64]);
+    let critic_acts = forward_keep(
+        Tensor::cat(&[obs, &y_pi], 1)
+            .unsqueeze(0)
+            .expand([2, b as i64, -1], false),
+        inp.critic,
+        critic_linear,
+    );
+    let q = values(critic_acts.last().unwrap()); // [2, B]
+    let mut dq = vec![0.0f32; 2 * b];
+    let mut loss = 0.0f64;
+    for i in 0..b {
+        let (q1, q2) = (q[i], q[b + i]);
+        let (w1, w2) = match q1.partial_cmp(&q2) {
+            Some(std::cmp::Ordering::Less) => (1.0, 0.0),
+            Some(std::cmp::Ordering::Greater) => (0.0, 1.0),
+            _ => (0.5, 0.5),
         };
-        let out = PolicyOut {
-            grads,
-            mean_log_pi,
-            loss: loss / b as f64,
-        };
-        (out, next)
+        dq[i] = -w1 * inv_b;
+        dq[b + i] = -w2 * inv_b;
+        loss += f64::from(alpha * sq.log_pi[i] - q1.min(q2));
     }
+
+    // dL_pi/da~ through the critics (inputs only: their weights get no gradient from L_pi),
+    // both critics summed (the min's weights are in dq).
+    let mut dz = tensor(&dq, &[2, b as i64, 1], kind);
+    for l in (1..inp.critic.len()).rev() {
+        let w = &inp.critic[l].0;
+        dz = critic_acts[l].threshold_backward(&dz.bmm(&w.transpose(1, 2)), 0.0);
+    }
+    let w0 = &inp.critic[0].0;
+    let w_action = w0.narrow(1, w0.size()[1] - d as i64, d as i64);
+    let d_action = values(&dz.bmm(&w_action.transpose(1, 2)).sum_dim_intlist(
+        [0i64].as_slice(),
+        false,
+        Kind::Float,
+    )); // [B, d]
+
+    // The actor's head, rows of s only, then its trunk.
+    let mut d_head = vec![0.0f32; b * 2 * d];
+    for i in 0..b {
+        for k in 0..d {
+            let ik = i * d + k;
+            let y = sq.y[ik];
+            let d_mean = inv_b * 2.0 * alpha * y + d_action[ik] * (1.0 - y * y);
+            d_head[i * 2 * d + k] = d_mean;
+            d_head[i * 2 * d + d + k] = if sq.log_std_free[ik] {
+                d_mean * sq.std_eps[ik] - alpha * inv_b
+            } else {
+                0.0
+            };
+        }
+    }
+    let mut dz = tensor(&d_head, &[b as i64, 2 * d as i64], kind);
+    let n_layers = inp.actor.len();
+    let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
+    for l in (0..n_layers).rev() {
+        let input = acts[l].narrow(0, 0, b as i64);
+        grads[2 * l] = f32_grad(dz.tr().mm(&input));
+        grads[2 * l + 1] = dz.sum_dim_intlist([0i64].as_slice(), false, Kind::Float);
+        if l > 0 {
+            dz = input.threshold_backward(&dz.mm(&inp.actor[l].0), 0.0);
+        }
+    }
+    let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+    let out = PolicyOut {
+        grads,
+        mean_log_pi,
+        loss: loss / b as f64,
+    };
+    (out, sq)
 }
 
 struct CriticOut {
@@ -304,9 +271,10 @@ struct CriticOut {
     q_mean: f64,
 }
 
-/// The critic chain: the critics at `(s, a)`, the Bellman target from the policy chain's `a'`,
+/// The critic chain: the critics at `(s, a)`, the Bellman target from the policy chain's `a'`
+/// (`samples`' rows `B..2B`),
 /// and the backward pass of `L_Q` to the critics' parameters.
-fn critic_chain(inp: &Inputs, next: NextActions) -> CriticOut {
+fn critic_chain(inp: &Inputs, samples: &Squashed) -> CriticOut {
     let batch = inp.batch;
     let b = batch.reward.size()[0] as usize;
     let d = batch.action.size()[1] as usize;
@@ -321,7 +289,7 @@ fn critic_chain(inp: &Inputs, next: NextActions) -> CriticOut {
     let q = values(acts.last().unwrap()); // [2, B]
 
     // y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
-    let a_next = Tensor::from_slice(&next.y).view([b as i64, d as i64]);
+    let a_next = Tensor::from_slice(&samples.y[b * d..]).view([b as i64, d as i64]);
     let q_next = values(
         forward_keep(
             expand(Tensor::cat(&[&batch.next_obs, &a_next], 1)),
@@ -337,7 +305,7 @@ fn critic_chain(inp: &Inputs, next: NextActions) -> CriticOut {
     let mut dq = vec![0.0f32; 2 * b];
     let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
     for i in 0..b {
-        let soft_v = q_next[i].min(q_next[b + i]) - alpha * next.log_pi[i];
+        let soft_v = q_next[i].min(q_next[b + i]) - alpha * samples.log_pi[b + i];
         let y = reward[i] + gamma * (1.0 - done[i]) * soft_v;
         for j in 0..2 {
             let err = q[j * b + i] - y;

@@ -6,7 +6,8 @@
 
 use tch::Tensor;
 
-const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_7;
+/// `ln sqrt(2 pi)`, the Gaussian's log normaliser per dimension.
+pub const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_7;
 
 /// Squashed sample `y = tanh(mean + std * eps)` and the pre-tanh value `u`, from given noise
 /// `eps ~ N(0, 1)` (the reparameterisation trick).
