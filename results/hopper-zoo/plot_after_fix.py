@@ -13,22 +13,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import numpy as np
 
-
-def smooth(x, w=10):
-    return np.array([np.mean(x[max(0, i - w + 1): i + 1]) for i in range(len(x))])
-
-
-def ours(path):
-    rows = list(csv.DictReader(open(path)))
-    return np.array([float(r["step"]) for r in rows]), np.array([float(r["return"]) for r in rows])
-
-
-def monitor(path):
-    rows = list(csv.DictReader(open(path).readlines()[1:]))
-    return np.cumsum([int(r["l"]) for r in rows]), np.array([float(r["r"]) for r in rows])
-
+from curves import monitor, ours, smooth
 
 fig, ax = plt.subplots(figsize=(9, 4.5))
 for s, color in [(0, "tab:blue"), (1, "tab:cyan")]:
