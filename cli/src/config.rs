@@ -200,10 +200,10 @@ pub struct SacArgs {
     /// Entropy target (default -|A|).
     #[arg(long, help_heading = "SAC")]
     pub target_entropy: Option<f64>,
-    /// Arithmetic of the hidden-to-hidden layers in updates: f32 or bf16 (mixed precision).
+    /// Arithmetic of the updates' matrix products: f32 or bf16 (mixed precision).
     #[arg(long, help_heading = "SAC")]
     pub precision: Option<selftransfer_policy::Precision>,
-    /// Gradients of an update: auto (manual where it applies: f32 on the CPU), manual (the
+    /// Gradients of an update: auto (manual on the CPU, autograd on accelerators), manual (the
     /// chain rule written out) or autograd (libtorch's).
     #[arg(long, help_heading = "SAC")]
     pub backward: Option<selftransfer_learner::Backward>,

@@ -340,10 +340,10 @@ enum BenchCommand {
         /// libtorch threads (0: the default, one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// f32 or bf16 hidden layers.
+        /// f32 or bf16 matrix products.
         #[arg(long, default_value = "f32")]
         precision: selftransfer_policy::Precision,
-        /// Gradients: auto (manual for f32 on the CPU), manual or autograd.
+        /// Gradients: auto (manual on the CPU), manual or autograd.
         #[arg(long, default_value = "auto")]
         backward: selftransfer_learner::Backward,
         /// Accepted for symmetry with the other benches; output is always JSON.

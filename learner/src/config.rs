@@ -62,8 +62,9 @@ pub struct SacConfig {
     pub hidden: Vec<usize>,
     /// Adam's epsilon (PyTorch's default 1e-8).
     pub adam_eps: f64,
-    /// Arithmetic of the hidden-to-hidden layers in updates: `f32` or `bf16` (mixed precision,
-    /// f32 master weights; fast on CPUs with AMX). Acting always runs in f32.
+    /// Arithmetic of the updates' matrix products (every layer, forward and backward): `f32` or
+    /// `bf16` (mixed precision, f32 master weights; fast on CPUs with AMX). Acting always runs
+    /// in f32.
     pub precision: Precision,
     /// How the gradients of an update are computed: `manual` (the chain rule written out,
     /// learner/src/grads.rs), `autograd` (libtorch's), or `auto` (manual on the CPU, autograd
