@@ -1,5 +1,5 @@
 //! Lane-parallel building blocks of the intersection kernel (`crate::kernel`): a generator of
-//! `W` independent xoshiro128++ streams, the Box–Muller normal transform and the polynomial
+//! `W` independent xoshiro128+ streams, the Box–Muller normal transform and the polynomial
 //! `ln`, `exp`, `sin` and `cos` it needs, each restricted to the domain the kernel uses.
 //!
 //! Everything here is written as scalar code over `[T; W]` arrays in plain loops, with no
@@ -10,8 +10,9 @@
 //!
 //! Accuracy (checked by the tests at the bottom against `f64` references):
 //! `ln_pos` 2 ulp relative on positive normal floats, `exp_le0` 2 ulp relative on [-87, 0],
-//! `sin`/`cos` of the Box–Muller angle 1e-7 absolute. The polynomials are Cephes' (S. Moshier)
-//! single-precision minimax fits.
+//! `sin`/`cos` of the Box–Muller angle 1e-7 absolute. The `exp`, `sin` and `cos` polynomials are
+//! Cephes' (S. Moshier) single-precision minimax fits; `ln`'s is our lower-degree refit (`LN_P`)
+//! and `2^y`'s our degree-5 fit.
 
 // Lane loops index several arrays by the lane number: the idiom LLVM vectorises best.
 #![allow(clippy::needless_range_loop)]
@@ -25,9 +26,23 @@ pub fn fma<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
+/// `P` of `ln(1 + f) = f - f^2 / 2 + f^3 P(f)` on `f` in [sqrt(1/2) - 1, sqrt(2) - 1], highest
+/// degree first: a degree-6 minimax fit (Lawson's algorithm on the relative error of the log,
+/// 3.1e-8 = 0.26 ulp before rounding), two terms fewer than Cephes' degree 8 (0.006 ulp), which
+/// is more than f32 can hold.
+const LN_P: [f32; 7] = [
+    0.087_004_72,
+    -0.142_675_44,
+    0.149_147_81,
+    -0.165_775_79,
+    0.199_630_62,
+    -0.250_013_38,
+    0.333_339_1,
+];
+
 /// Natural log of a positive, normal, finite `x` (no checks: the kernel only passes values in
 /// [2^-32, 1] and [1, 2^64]). `x = m 2^e` with `m` in [sqrt(1/2), sqrt(2)), then Cephes' `logf`
-/// polynomial in `f = m - 1` and `e ln 2` in two parts.
+/// scheme: the polynomial `LN_P` in `f = m - 1` and `e ln 2` in two parts.
 #[inline(always)]
 pub fn ln_pos<const FMA: bool>(x: f32) -> f32 {
     // Offsetting the bits by those of sqrt(1/2) puts the mantissa in [sqrt(1/2), sqrt(2)).
@@ -36,15 +51,10 @@ pub fn ln_pos<const FMA: bool>(x: f32) -> f32 {
     let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
     let f = m - 1.0;
     let z = f * f;
-    let mut p = 7.037_683_6e-2;
-    p = fma::<FMA>(p, f, -1.151_461_1e-1);
-    p = fma::<FMA>(p, f, 1.167_699_9e-1);
-    p = fma::<FMA>(p, f, -1.242_014_1e-1);
-    p = fma::<FMA>(p, f, 1.424_932_3e-1);
-    p = fma::<FMA>(p, f, -1.666_805_8e-1);
-    p = fma::<FMA>(p, f, 2.000_071_4e-1);
-    p = fma::<FMA>(p, f, -2.499_999_4e-1);
-    p = fma::<FMA>(p, f, 3.333333e-1);
+    let mut p = LN_P[0];
+    for &c in &LN_P[1..] {
+        p = fma::<FMA>(p, f, c);
+    }
     let mut y = p * f * z;
     y = fma::<FMA>(e, -2.121_944_4e-4, y);
     y = fma::<FMA>(z, -0.5, y);
@@ -52,7 +62,7 @@ pub fn ln_pos<const FMA: bool>(x: f32) -> f32 {
 }
 
 /// `-ln x` for `x` in (0, 1] (half Box–Muller's squared radius): the same reduction and
-/// Cephes polynomial as `ln_pos`, rearranged as `-ln x = -e ln 2 - f + f^2 (1/2 - f P(f))`.
+/// polynomial as `ln_pos`, rearranged as `-ln x = -e ln 2 - f + f^2 (1/2 - f P(f))`.
 #[inline(always)]
 pub fn neg_ln<const FMA: bool>(x: f32) -> f32 {
     let t = x.to_bits().wrapping_sub(0x3f35_04f3);
@@ -60,16 +70,11 @@ pub fn neg_ln<const FMA: bool>(x: f32) -> f32 {
     let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
     let f = m - 1.0;
     let z = f * f;
-    // -P(f), Cephes' coefficients negated.
-    let mut p = -7.037_683_6e-2;
-    p = fma::<FMA>(p, f, 1.151_461_1e-1);
-    p = fma::<FMA>(p, f, -1.167_699_9e-1);
-    p = fma::<FMA>(p, f, 1.242_014_1e-1);
-    p = fma::<FMA>(p, f, -1.424_932_3e-1);
-    p = fma::<FMA>(p, f, 1.666_805_8e-1);
-    p = fma::<FMA>(p, f, -2.000_071_4e-1);
-    p = fma::<FMA>(p, f, 2.499_999_4e-1);
-    p = fma::<FMA>(p, f, -3.333333e-1);
+    // -P(f): the coefficients negated.
+    let mut p = -LN_P[0];
+    for &c in &LN_P[1..] {
+        p = fma::<FMA>(p, f, -c);
+    }
     let w = fma::<FMA>(p, f, 0.5);
     let a = fma::<FMA>(e, -std::f32::consts::LN_2, -f);
     fma::<FMA>(z, w, a)
@@ -198,7 +203,8 @@ fn uniform_open0<const FMA: bool>(x: u32) -> f32 {
 pub fn box_muller<const FMA: bool>(x1: u32, x2: u32) -> (f32, f32) {
     let u1 = uniform_open0::<FMA>(x1);
     // Radius sqrt(-2 ln u1) = sqrt(2) sqrt(-ln u1); circle_point carries the sqrt(2).
-    let r = neg_ln::<FMA>(u1).max(0.0).sqrt();
+    // neg_ln is >= 0 on (0, 1] (tested), so the root needs no guard.
+    let r = neg_ln::<FMA>(u1).sqrt();
     let (a, b) = circle_point::<FMA>(x2);
     (r * a, r * b)
 }
@@ -218,10 +224,17 @@ fn splitmix64(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// `W` independent xoshiro128++ generators (Blackman and Vigna), one per lane, stored
+/// `W` independent xoshiro128+ generators (Blackman and Vigna), one per lane, stored
 /// structure-of-arrays. Lane `j`'s state is the little-endian 128 bits of SplitMix64 outputs
-/// `2j` and `2j + 1` from the seed, so lane `j` equals `rand_xoshiro::Xoshiro128PlusPlus`
-/// seeded `from_seed` with those bytes (a test checks it bit for bit).
+/// `2j` and `2j + 1` from the seed, so lane `j` equals `rand_xoshiro::Xoshiro128Plus` seeded
+/// `from_seed` with those bytes (a test checks it bit for bit).
+///
+/// Why `+` rather than `++`: its output is one addition instead of three operations, which is
+/// 5% of a `sampled` query at d = 8. Its weakness is linear dependence in the lowest bits
+/// (the authors recommend it for floating-point numbers, which use the upper ones). Here the
+/// lowest bits only reach the last mantissa bits of a Box–Muller angle and of its radius's
+/// uniform `u1`; they set leading bits of `u1` only below 2^-27 (radii beyond 6.1, 7e-9 of the
+/// pairs). The scan's uniforms use the top 24 bits.
 #[derive(Clone, Debug)]
 pub struct Lanes {
     s: [[u32; W]; 4],
@@ -250,7 +263,7 @@ impl Lanes {
         let [s0, s1, s2, s3] = &mut self.s;
         let mut out = [0u32; W];
         for j in 0..W {
-            out[j] = s0[j].wrapping_add(s3[j]).rotate_left(7).wrapping_add(s0[j]);
+            out[j] = s0[j].wrapping_add(s3[j]);
             let t = s1[j] << 9;
             s2[j] ^= s0[j];
             s3[j] ^= s1[j];
@@ -450,18 +463,18 @@ mod tests {
     }
 
     #[test]
-    fn lanes_are_xoshiro128plusplus_seeded_by_splitmix64() {
+    fn lanes_are_xoshiro128plus_seeded_by_splitmix64() {
         use rand::{RngCore, SeedableRng};
-        use rand_xoshiro::Xoshiro128PlusPlus;
+        use rand_xoshiro::Xoshiro128Plus;
         let seed = 0xdead_beef_1234_5678u64;
         let mut lanes = Lanes::seed_from_u64(seed);
         let mut sm = seed;
-        let mut refs: Vec<Xoshiro128PlusPlus> = (0..W)
+        let mut refs: Vec<Xoshiro128Plus> = (0..W)
             .map(|_| {
                 let mut bytes = [0u8; 16];
                 bytes[..8].copy_from_slice(&splitmix64(&mut sm).to_le_bytes());
                 bytes[8..].copy_from_slice(&splitmix64(&mut sm).to_le_bytes());
-                Xoshiro128PlusPlus::from_seed(bytes)
+                Xoshiro128Plus::from_seed(bytes)
             })
             .collect();
         for _ in 0..1000 {

@@ -105,8 +105,9 @@ impl Default for Params {
 /// Reusable buffers for `candidates x act_dim` advisor samples and their scores.
 #[derive(Default)]
 pub struct Scratch {
-    /// Pre-tanh candidates, column-major: `candidates[k * n_pad + i]` is dimension `k` of
-    /// candidate `i`; `n_pad` is the candidate count rounded up to the kernel's `2 W`.
+    /// The candidates' standard normals, column-major: `candidates[k * n_pad + i]` is the
+    /// `eps` of dimension `k` of candidate `i` (whose pre-tanh action is `mean_A + std_A eps`);
+    /// `n_pad` is the candidate count rounded up to the kernel's `2 W`.
     candidates: Vec<f32>,
     /// Learner scores (`log pi_L` up to a constant) and, for `min`, advisor scores.
     score: Vec<f32>,
@@ -178,10 +179,11 @@ impl Scratch {
         n_pad
     }
 
-    /// Executes candidate `i`: `out = tanh(u_i)`.
-    fn execute(&self, i: usize, n_pad: usize, out: &mut [f32]) {
+    /// Executes candidate `i` of `advisor`'s last draw: `out = tanh(u_i)`.
+    fn execute(&self, i: usize, n_pad: usize, advisor: SquashedGaussian, out: &mut [f32]) {
         for (k, y) in out.iter_mut().enumerate() {
-            *y = self.candidates[k * n_pad + i].tanh();
+            let eps = self.candidates[k * n_pad + i];
+            *y = kernel::candidate(advisor.mean[k], self.std_a[k], eps).tanh();
         }
     }
 }
@@ -273,7 +275,7 @@ fn sampled_at(
     if n == 0 {
         return scan_outcome(None, 0, learner, rng, out);
     }
-    // The candidates' and the scan's randomness: W xoshiro128++ streams seeded by one draw of
+    // The candidates' and the scan's randomness: W xoshiro128+ streams seeded by one draw of
     // the caller's generator, so a query is reproducible from the caller's seed.
     let mut lanes = Lanes::seed_from_u64(rng.random());
     let n_pad = scratch.draw(learner, advisor, n, false, level, &mut lanes);
@@ -286,7 +288,7 @@ fn sampled_at(
         None
     };
     if let Some(i) = accepted {
-        scratch.execute(i, n_pad, out);
+        scratch.execute(i, n_pad, advisor, out);
     }
     scan_outcome(accepted, n, learner, rng, out)
 }
@@ -339,7 +341,7 @@ fn min_at(
         None
     };
     if let Some(i) = accepted {
-        scratch.execute(i, n_pad, out);
+        scratch.execute(i, n_pad, advisor, out);
     }
     scan_outcome(accepted, n, learner, rng, out)
 }

@@ -92,9 +92,10 @@ pub(crate) struct Query<'a> {
     pub learner_inv_std: &'a [f32],
 }
 
-/// Draws `n_pad = score_l.len()` candidates `u_i = mean_A + std_A eps_i` into `cand` (column
-/// major, `d x n_pad`) and writes each one's learner score into `score_l` and, when `score_a`
-/// is given, its advisor score. The score is `log pi(tanh u)` less the Gaussian's normaliser and
+/// Draws `n_pad = score_l.len()` candidates `u_i = mean_A + std_A eps_i`, storing their standard
+/// normals `eps_i` in `cand` (column major, `d x n_pad`; `candidate` turns one into its `u`),
+/// and writes each one's learner score into `score_l` and, when `score_a` is given, its advisor
+/// score. The score is `log pi(tanh u)` less the Gaussian's normaliser and
 /// `-2 d ln 2` (constants common to all candidates): `sum_k -z_k^2 / 2 + 2 |u_k| +
 /// 2 ln(1 + e^{-2 |u_k|})`, the last two terms being the Jacobian `2 log cosh u_k + 2 ln 2`;
 /// the logs of the Jacobian factors are taken once per candidate, of their product.
@@ -137,23 +138,35 @@ pub(crate) fn draw_and_score(
 }
 
 /// Per-candidate accumulators of one chunk: the sums of squared learner and advisor z-scores
-/// and of `|u|`, the running product of Jacobian factors and the sum of their logs.
+/// and of `|y| = 2 log2(e) |u|`, the running product of Jacobian factors and the sum of their
+/// logs.
 struct ChunkAcc {
     zz_l: [f32; CHUNK],
     zz_a: [f32; CHUNK],
-    abs_u: [f32; CHUNK],
+    abs_y: [f32; CHUNK],
     jac: [f32; CHUNK],
     ln_jac: [f32; CHUNK],
 }
 
-/// Constants of one dimension: the advisor's mean and std, and the learner's z-score of
-/// `u = ma + sa eps` as `z0 + z1 eps` (`z0 = (ma - ml) / sl`, `z1 = sa / sl`).
+/// Constants of one dimension, for `u = ma + sa eps` (advisor's mean and std): the learner's
+/// z-score of `u` as `z0 + z1 eps` (`z0 = (ma - ml) / sl`, `z1 = sa / sl`) and the Jacobian's
+/// exponent `y = 2 log2(e) u` as `y0 + y1 eps`. The candidate `u` itself is only formed for the
+/// one executed.
 #[derive(Clone, Copy)]
 struct Dim {
-    ma: f32,
-    sa: f32,
     z0: f32,
     z1: f32,
+    y0: f32,
+    y1: f32,
+}
+
+/// `2 log2(e)`: `e^{-2|u|} = 2^{-|y|}` with `y = 2 log2(e) u`.
+const TWO_LOG2_E: f32 = 2.0 * std::f32::consts::LOG2_E;
+
+/// Candidate `i`'s pre-tanh coordinate `u = mean_A + std_A eps` from its normal `eps` (the
+/// kernel stores the normals).
+pub(crate) fn candidate(adv_mean: f32, adv_std: f32, eps: f32) -> f32 {
+    adv_std.mul_add(eps, adv_mean)
 }
 
 /// The kernel's inner loops, compiled once per instruction set. Each is a separate function
@@ -164,11 +177,11 @@ trait Isa {
     /// # Safety
     /// The CPU must support the instruction set.
     unsafe fn normals(lanes: &mut Lanes, out: &mut [f32]);
-    /// Turns the normals in `col` into candidates (in place) and adds their terms to `acc`.
+    /// Adds the score terms of the candidates whose normals are in `col` to `acc`.
     ///
     /// # Safety
     /// As for `normals`.
-    unsafe fn score_column<const MIN: bool>(dim: Dim, col: &mut [f32], acc: &mut ChunkAcc);
+    unsafe fn score_column<const MIN: bool>(dim: Dim, col: &[f32], acc: &mut ChunkAcc);
     /// Folds the Jacobian product into its log and resets the product.
     ///
     /// # Safety
@@ -192,7 +205,7 @@ macro_rules! isa {
             }
             $(#[target_feature(enable = $features)])?
             #[inline(never)]
-            unsafe fn score_column<const MIN: bool>(dim: Dim, col: &mut [f32], acc: &mut ChunkAcc) {
+            unsafe fn score_column<const MIN: bool>(dim: Dim, col: &[f32], acc: &mut ChunkAcc) {
                 score_column::<{ $fma }, MIN>(dim, col, acc)
             }
             $(#[target_feature(enable = $features)])?
@@ -210,13 +223,14 @@ macro_rules! isa {
                 score_l: &mut [f32],
                 score_a: &mut [f32],
             ) {
+                // 2 sum |u| + 2 sum ln(1 + e^{-2|u|}), with 2 |u| = ln(2) |y|.
                 for (i, s) in score_l.iter_mut().enumerate() {
-                    let jac = 2.0 * (acc.abs_u[i] + acc.ln_jac[i]);
+                    let jac = fma::<{ $fma }>(acc.abs_y[i], std::f32::consts::LN_2, 2.0 * acc.ln_jac[i]);
                     *s = fma::<{ $fma }>(acc.zz_l[i], -0.5, jac);
                 }
                 if MIN {
                     for (i, s) in score_a.iter_mut().enumerate() {
-                        let jac = 2.0 * (acc.abs_u[i] + acc.ln_jac[i]);
+                        let jac = fma::<{ $fma }>(acc.abs_y[i], std::f32::consts::LN_2, 2.0 * acc.ln_jac[i]);
                         *s = fma::<{ $fma }>(acc.zz_a[i], -0.5, jac);
                     }
                 }
@@ -238,23 +252,21 @@ fn lanes_at(s: &mut [f32], b: usize) -> &mut [f32; W] {
 }
 
 #[inline(always)]
-fn score_column<const FMA: bool, const MIN: bool>(dim: Dim, col: &mut [f32], acc: &mut ChunkAcc) {
-    let Dim { ma, sa, z0, z1 } = dim;
+fn score_column<const FMA: bool, const MIN: bool>(dim: Dim, col: &[f32], acc: &mut ChunkAcc) {
+    let Dim { z0, z1, y0, y1 } = dim;
     for b in (0..col.len()).step_by(W) {
-        let (cu, zl) = (lanes_at(col, b), lanes_at(&mut acc.zz_l, b));
-        let e = *cu;
+        let e: [f32; W] = col[b..b + W].try_into().unwrap();
+        let zl = lanes_at(&mut acc.zz_l, b);
         for j in 0..W {
-            let u = fma::<FMA>(e[j], sa, ma);
-            cu[j] = u;
             let z = fma::<FMA>(e[j], z1, z0);
             zl[j] = fma::<FMA>(z, z, zl[j]);
         }
-        let (au, jc) = (lanes_at(&mut acc.abs_u, b), lanes_at(&mut acc.jac, b));
+        let (ay, jc) = (lanes_at(&mut acc.abs_y, b), lanes_at(&mut acc.jac, b));
         for j in 0..W {
-            let a = cu[j].abs();
-            au[j] += a;
-            // 1 + e^{-2a} = 1 + 2^{-2 a log2(e)}
-            jc[j] *= one_plus_exp2_le0::<FMA>(a * (-2.0 * std::f32::consts::LOG2_E));
+            let a = fma::<FMA>(e[j], y1, y0).abs();
+            ay[j] += a;
+            // 1 + e^{-2|u|} = 1 + 2^{-|y|}
+            jc[j] *= one_plus_exp2_le0::<FMA>(-a);
         }
         if MIN {
             // The advisor's z-score of its own sample is eps.
@@ -280,7 +292,7 @@ unsafe fn draw_impl<I: Isa, const MIN: bool>(
     let mut acc = ChunkAcc {
         zz_l: [0.0; CHUNK],
         zz_a: [0.0; CHUNK],
-        abs_u: [0.0; CHUNK],
+        abs_y: [0.0; CHUNK],
         jac: [1.0; CHUNK],
         ln_jac: [0.0; CHUNK],
     };
@@ -290,22 +302,22 @@ unsafe fn draw_impl<I: Isa, const MIN: bool>(
         let len = CHUNK.min(n_pad - c0);
         acc.zz_l.fill(0.0);
         acc.zz_a.fill(0.0);
-        acc.abs_u.fill(0.0);
+        acc.abs_y.fill(0.0);
         acc.ln_jac.fill(0.0);
         for k0 in (0..d).step_by(JAC_GROUP) {
             for k in k0..d.min(k0 + JAC_GROUP) {
                 let (ma, sa, il) = (q.adv_mean[k], q.adv_std[k], q.learner_inv_std[k]);
                 let dim = Dim {
-                    ma,
-                    sa,
                     z0: (ma - q.learner_mean[k]) * il,
                     z1: sa * il,
+                    y0: TWO_LOG2_E * ma,
+                    y1: TWO_LOG2_E * sa,
                 };
                 let col = &mut cand[k * n_pad + c0..k * n_pad + c0 + len];
                 // SAFETY: the caller's.
                 unsafe {
                     // The column's standard normals first (a tight loop with much independent
-                    // work), then its candidates and score terms.
+                    // work), then their score terms.
                     I::normals(lanes, col);
                     I::score_column::<MIN>(dim, col, &mut acc);
                 }
@@ -461,7 +473,7 @@ mod tests {
         for i in 0..n_pad {
             let (mut want_l, mut want_a) = (0.0f64, 0.0f64);
             for k in 0..d {
-                let u = f64::from(cand[k * n_pad + i]);
+                let u = f64::from(candidate(am[k], astd[k], cand[k * n_pad + i]));
                 let zl = (u - f64::from(lm[k])) * f64::from(linv[k]);
                 let za = (u - f64::from(am[k])) * f64::from(ainv[k]);
                 // 2 log cosh u + 2 ln 2, as the kernel drops the constant.
