@@ -203,7 +203,9 @@ fn uniform_open0<const FMA: bool>(x: u32) -> f32 {
 pub fn box_muller<const FMA: bool>(x1: u32, x2: u32) -> (f32, f32) {
     let u1 = uniform_open0::<FMA>(x1);
     // Radius sqrt(-2 ln u1) = sqrt(2) sqrt(-ln u1); circle_point carries the sqrt(2).
-    // neg_ln is >= 0 on (0, 1] (tested), so the root needs no guard.
+    // No guard before the root: neg_ln is >= 0 on (0, 1]. Its last step is fma(z, w, a) with
+    // z = f^2, w = 1/2 - f P(f) > 0 and a = -e ln 2 - f >= 0 (e = 0 only for f <= 0), and the
+    // test checks every float in [1/2, 1].
     let r = neg_ln::<FMA>(u1).sqrt();
     let (a, b) = circle_point::<FMA>(x2);
     (r * a, r * b)
@@ -351,6 +353,12 @@ mod tests {
         }
         assert_eq!(ln_pos::<true>(1.0), 0.0);
         assert_eq!(neg_ln::<true>(1.0), 0.0);
+        // Box–Muller takes the root of neg_ln unguarded: every float in [1/2, 1], where the
+        // result is smallest, gives a non-negative value.
+        for bits in 0.5f32.to_bits()..=1.0f32.to_bits() {
+            let x = f32::from_bits(bits);
+            assert!(neg_ln::<true>(x) >= 0.0 && neg_ln::<false>(x) >= 0.0, "{x}");
+        }
     }
 
     #[test]
