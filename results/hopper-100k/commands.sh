@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# How results/hopper-100k was made (2-core machine, no GPU, session 9): the experiment runner,
+# two runs at a time with one libtorch thread each (about 15 min per pair of 100k-step runs).
+set -euo pipefail
+B=~/.cache/selftransfer/exp-bin/s9     # a copy of target/release/selftransfer at 51ce1dc
+$B experiment experiments/hopper-100k.toml --jobs 2            # runs/experiments/hopper-100k
+$B plot runs/experiments/hopper-100k --out results/hopper-100k --window 10 --baseline sac
+# 10 deterministic evaluation episodes (seeds 100-109) of every final actor.
+for run in runs/experiments/hopper-100k/hopper/*/seed*; do
+  echo "$run $($B eval --env hopper --checkpoint "$run/actor.st" --episodes 10 --seed 100 --deterministic --json)"
+done > results/hopper-100k/eval.txt
+cp runs/experiments/hopper-100k/manifest.json results/hopper-100k/manifest.json
