@@ -13,7 +13,7 @@ cp runs/experiments/hopper-100k/manifest.json results/hopper-100k/manifest.json
 # The spread of the executed actions against the learner's own samples (policy example).
 cargo build --release -p selftransfer-policy --example action_spread
 X=~/.cache/selftransfer/target/release/examples/action_spread
-for s in 0 1 2; do
+for s in 0 1 2 3 4; do
   R=runs/experiments/hopper-100k/hopper/st-pi_I200/seed$s
   $B eval --env hopper --checkpoint $R/actor.st --episodes 2 --seed 100 --deterministic --trace /tmp/tr$s.csv --json > /dev/null
   echo "seed$s $($X $R/checkpoints/step-0000100000/advisor.st $R/actor.st /tmp/tr$s.csv 15 10 200)"
