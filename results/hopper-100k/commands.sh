@@ -3,7 +3,7 @@
 # two runs at a time with one libtorch thread each (about 15 min per pair of 100k-step runs).
 set -euo pipefail
 B=~/.cache/selftransfer/exp-bin/s9     # a copy of target/release/selftransfer at 51ce1dc
-$B experiment experiments/hopper-100k.toml --jobs 2            # runs/experiments/hopper-100k
+$B experiment experiments/hopper-100k.toml --jobs 2            # runs/experiments/hopper-100k (run first with seeds 0-2, then resumed with 0-4)
 $B plot runs/experiments/hopper-100k --out results/hopper-100k --window 10 --baseline sac
 # 10 deterministic evaluation episodes (seeds 100-109) of every final actor.
 for run in runs/experiments/hopper-100k/hopper/*/seed*; do
