@@ -38,8 +38,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut sd_exec, mut sd_own, mut dist_exec, mut dist_own) = (0.0, 0.0, 0.0, 0.0);
     let (mut states, mut advised, mut total) = (0usize, 0usize, 0usize);
     for line in lines.step_by(every) {
-        let cols: Vec<f32> = line.split(',').map(|c| c.parse().unwrap_or(0.0)).collect();
-        let obs = &cols[obs0..obs0 + obs_dim];
+        let cols: Vec<&str> = line.split(',').collect();
+        let obs = cols
+            .get(obs0..obs0 + obs_dim)
+            .ok_or_else(|| format!("a trace row has fewer than {obs_dim} observations: {line}"))?
+            .iter()
+            .map(|c| c.parse::<f32>())
+            .collect::<Result<Vec<_>, _>>()?;
+        let obs = &obs[..];
         learner.gaussian_params(obs, &mut lm, &mut ll);
         advisor.gaussian_params(obs, &mut am, &mut al);
         let (l, a) = (

@@ -105,10 +105,10 @@ impl Default for Params {
 /// Reusable buffers for `candidates x act_dim` advisor samples and their scores.
 #[derive(Default)]
 pub struct Scratch {
-    /// The candidates' standard normals, column-major: `candidates[k * n_pad + i]` is the
-    /// `eps` of dimension `k` of candidate `i` (whose pre-tanh action is `mean_A + std_A eps`);
+    /// The candidates' standard normals, column-major: `normals[k * n_pad + i]` is the `eps`
+    /// of dimension `k` of candidate `i` (whose pre-tanh action is `mean_A + std_A eps`);
     /// `n_pad` is the candidate count rounded up to the kernel's `2 W`.
-    candidates: Vec<f32>,
+    normals: Vec<f32>,
     /// Learner scores (`log pi_L` up to a constant) and, for `min`, advisor scores.
     score: Vec<f32>,
     score_a: Vec<f32>,
@@ -137,7 +137,7 @@ impl Scratch {
         self.inv_std_l
             .extend(learner.log_std.iter().map(|ls| (-ls).exp()));
         let n_pad = n.div_ceil(2 * W) * 2 * W;
-        self.candidates.resize(d * n_pad, 0.0);
+        self.normals.resize(d * n_pad, 0.0);
         self.score.resize(n_pad, 0.0);
         if with_advisor_score {
             self.score_a.resize(n_pad, 0.0);
@@ -168,7 +168,7 @@ impl Scratch {
             level,
             lanes,
             &q,
-            &mut self.candidates,
+            &mut self.normals,
             &mut self.score,
             score_a,
         );
@@ -182,7 +182,7 @@ impl Scratch {
     /// Executes candidate `i` of `advisor`'s last draw: `out = tanh(u_i)`.
     fn execute(&self, i: usize, n_pad: usize, advisor: SquashedGaussian, out: &mut [f32]) {
         for (k, y) in out.iter_mut().enumerate() {
-            let eps = self.candidates[k * n_pad + i];
+            let eps = self.normals[k * n_pad + i];
             *y = kernel::candidate(advisor.mean[k], self.std_a[k], eps).tanh();
         }
     }
@@ -1013,7 +1013,7 @@ mod tests {
             }
         }
         // Reaching the same size again does not grow the buffers.
-        let caps = (scratch.candidates.capacity(), scratch.score.capacity());
+        let caps = (scratch.normals.capacity(), scratch.score.capacity());
         let (lm, ls) = ([0.0f32; 9], [-0.5f32; 9]);
         let mut out = [0.0; 9];
         sampled(
@@ -1024,9 +1024,6 @@ mod tests {
             &mut scratch,
             &mut out,
         );
-        assert_eq!(
-            caps,
-            (scratch.candidates.capacity(), scratch.score.capacity())
-        );
+        assert_eq!(caps, (scratch.normals.capacity(), scratch.score.capacity()));
     }
 }

@@ -224,14 +224,15 @@ macro_rules! isa {
                 score_a: &mut [f32],
             ) {
                 // 2 sum |u| + 2 sum ln(1 + e^{-2|u|}), with 2 |u| = ln(2) |y|.
+                let jac = |i: usize| {
+                    fma::<{ $fma }>(acc.abs_y[i], std::f32::consts::LN_2, 2.0 * acc.ln_jac[i])
+                };
                 for (i, s) in score_l.iter_mut().enumerate() {
-                    let jac = fma::<{ $fma }>(acc.abs_y[i], std::f32::consts::LN_2, 2.0 * acc.ln_jac[i]);
-                    *s = fma::<{ $fma }>(acc.zz_l[i], -0.5, jac);
+                    *s = fma::<{ $fma }>(acc.zz_l[i], -0.5, jac(i));
                 }
                 if MIN {
                     for (i, s) in score_a.iter_mut().enumerate() {
-                        let jac = fma::<{ $fma }>(acc.abs_y[i], std::f32::consts::LN_2, 2.0 * acc.ln_jac[i]);
-                        *s = fma::<{ $fma }>(acc.zz_a[i], -0.5, jac);
+                        *s = fma::<{ $fma }>(acc.zz_a[i], -0.5, jac(i));
                     }
                 }
             }
