@@ -191,13 +191,16 @@ pub fn start(
         mean: Vec::new(),
         log_std: Vec::new(),
     };
+    // One libtorch thread by default: a batch's forward is small, the intersections already run
+    // on the rayon workers, and a second OpenMP thread only competes with them and the gRPC
+    // threads (measured on the Intel Xeon machine: Hopper, 64 callers, 16k -> 23k requests/s,
+    // p99 12 -> 6 ms).
+    let torch_threads =
+        selftransfer_policy::advisor_torch_threads().map_err(std::io::Error::other)?;
     std::thread::Builder::new()
         .name("advisor-engine".into())
         .spawn(move || {
-            // One libtorch thread: a batch's forward is small, the intersections already run
-            // on the rayon workers, and a second OpenMP thread only competes with them and the
-            // gRPC threads (measured: Hopper, 64 callers, 16k -> 23k requests/s, p99 12 -> 6 ms).
-            tch::set_num_threads(1);
+            tch::set_num_threads(torch_threads);
             engine.run(jobs_rx, swaps_rx)
         })?;
     Ok(handle)

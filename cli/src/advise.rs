@@ -93,6 +93,9 @@ fn advise_in_process(args: &AdviseArgs, path: &std::path::Path) -> Result<()> {
     use selftransfer_actor::{ActionSource, AdviceQuery, Advise, StepAdvice};
     let env = args.env.as_deref().context("--snapshot needs --env")?;
     let spec = selftransfer_envs::make(env)?.spec().clone();
+    // The service's engine forwards with this many libtorch threads; so does this process, so
+    // that both compute the same bits.
+    tch::set_num_threads(selftransfer_policy::advisor_torch_threads().map_err(anyhow::Error::msg)?);
     let advisor = selftransfer_policy::AdvisorPolicy::load(path, spec.obs_dim(), tch::Device::Cpu)?;
     let (obs, mean, log_std) = (
         floats("obs", &args.obs)?,

@@ -174,7 +174,47 @@ struct Core {
     heartbeats: Heartbeats,
 }
 
-type Heartbeats = Arc<std::sync::Mutex<HashMap<String, Instant>>>;
+/// What the handlers saw of each registered actor: when its latest batch arrived or was
+/// answered, and how many of its batches are still waiting for the trainer thread. An actor with
+/// a batch in the queue is alive, however long the queue takes.
+#[derive(Clone, Copy)]
+struct Heartbeat {
+    last: Instant,
+    in_flight: u32,
+}
+
+type Heartbeats = Arc<std::sync::Mutex<HashMap<String, Heartbeat>>>;
+
+/// Marks one batch of `run_id` as in flight until it is dropped (answered, failed or cancelled).
+struct InFlight {
+    heartbeats: Heartbeats,
+    run_id: String,
+}
+
+impl InFlight {
+    fn start(heartbeats: &Heartbeats, run_id: &str) -> Option<InFlight> {
+        let mut beats = heartbeats.lock().ok()?;
+        // Only registered actors have a heartbeat; unknown run ids add nothing here.
+        let beat = beats.get_mut(run_id)?;
+        beat.last = Instant::now();
+        beat.in_flight += 1;
+        Some(InFlight {
+            heartbeats: heartbeats.clone(),
+            run_id: run_id.to_owned(),
+        })
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        if let Ok(mut beats) = self.heartbeats.lock()
+            && let Some(beat) = beats.get_mut(&self.run_id)
+        {
+            beat.last = Instant::now();
+            beat.in_flight = beat.in_flight.saturating_sub(1);
+        }
+    }
+}
 
 impl Core {
     fn phase(&self) -> pb::ActPhase {
@@ -202,7 +242,13 @@ impl Core {
         );
         tracing::info!(%run_id, "actor registered");
         if let Ok(mut beats) = self.heartbeats.lock() {
-            beats.insert(run_id.clone(), Instant::now());
+            beats.insert(
+                run_id.clone(),
+                Heartbeat {
+                    last: Instant::now(),
+                    in_flight: 0,
+                },
+            );
         }
         self.actors.insert(
             run_id.clone(),
@@ -443,7 +489,8 @@ impl Core {
         Ok(())
     }
 
-    /// Drops the unfinished episodes of actors that went silent.
+    /// Drops the unfinished episodes of actors that went silent: no batch of theirs arrived or
+    /// was answered within the timeout, and none is waiting in the queue.
     fn reap(&mut self) {
         let timeout = self.actor_timeout;
         let Ok(mut beats) = self.heartbeats.lock() else {
@@ -451,9 +498,11 @@ impl Core {
         };
         let mut dead = Vec::new();
         for (id, actor) in &self.actors {
-            let heard = beats
-                .get(id)
-                .map_or(actor.last_seen, |&t| t.max(actor.last_seen));
+            let beat = beats.get(id).copied();
+            if beat.is_some_and(|b| b.in_flight > 0) {
+                continue;
+            }
+            let heard = beat.map_or(actor.last_seen, |b| b.last.max(actor.last_seen));
             if heard.elapsed() > timeout {
                 dead.push(id.clone());
             }
@@ -684,12 +733,7 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
     ) -> Result<Response<pb::TransitionAck>, Status> {
         self.authorize(&request)?;
         let batch = request.into_inner();
-        // Only registered actors have a heartbeat; unknown run ids add nothing here.
-        if let Ok(mut beats) = self.heartbeats.lock()
-            && let Some(t) = beats.get_mut(&batch.run_id)
-        {
-            *t = Instant::now();
-        }
+        let _in_flight = InFlight::start(&self.heartbeats, &batch.run_id);
         self.ask(|reply| Command::Batch {
             batch: Box::new(batch),
             reply,

@@ -200,6 +200,9 @@ enum Command {
     Status(probe::StatusArgs),
     /// Send one intersection query to an advisor service and print the answer as JSON.
     Advise(advise::AdviseArgs),
+    /// What this machine runs: the CPU, its SIMD features, the intersection kernel level and
+    /// libtorch's threads (set by SELFTRANSFER_KERNEL and SELFTRANSFER_ADVISOR_THREADS).
+    Machine,
     /// Draw episodes from the side into an animated GIF (environments with a scene).
     Render {
         #[arg(long)]
@@ -378,6 +381,11 @@ fn main() {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // A bad SELFTRANSFER_KERNEL or SELFTRANSFER_ADVISOR_THREADS fails here, before anything
+    // starts.
+    let kernel = selftransfer_policy::describe_kernel().map_err(anyhow::Error::msg)?;
+    selftransfer_policy::advisor_torch_threads().map_err(anyhow::Error::msg)?;
+    tracing::debug!("{kernel}");
     if let Some(ca) = cli.tls.tls_ca.clone() {
         selftransfer_advisor::tls::set_client_tls(&selftransfer_advisor::tls::ClientTls {
             ca,
@@ -611,6 +619,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Advisor(args) => serve::advisor(args, server_tls)?,
         Command::Advise(args) => advise::advise(args)?,
+        Command::Machine => println!("{}", probe::machine()?),
         Command::Health(args) => probe::health(args)?,
         Command::Status(args) => probe::status(args)?,
         Command::Learner(args) => learner_service::learner(args, server_tls)?,

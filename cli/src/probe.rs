@@ -2,6 +2,7 @@
 //! - `selftransfer health`: asks a service's standard gRPC health endpoint whether it serves;
 //!   exits 0 only for SERVING (Docker healthchecks; Kubernetes probes gRPC health natively).
 //! - `selftransfer status`: the learner service's counters (`LearnerService.Status`) as JSON.
+//! - `selftransfer machine`: the CPU and the code paths it runs (CI prints it before the tests).
 
 use std::time::Duration;
 
@@ -112,4 +113,33 @@ pub fn status(args: StatusArgs) -> Result<()> {
     });
     println!("{json}");
     Ok(())
+}
+
+/// The CPU model, its SIMD features of interest, the intersection kernel level and libtorch's
+/// threads, one fact per line.
+pub fn machine() -> Result<String> {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        cpuinfo
+            .lines()
+            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == name))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_owned())
+    };
+    let model = field("model name").unwrap_or_else(|| "unknown".into());
+    let flags = field("flags").unwrap_or_default();
+    let flags: Vec<&str> = flags.split_whitespace().collect();
+    let features: Vec<String> = ["avx2", "fma", "avx512f", "avx512_bf16", "amx_tile"]
+        .iter()
+        .map(|f| format!("{f}={}", if flags.contains(f) { "yes" } else { "no" }))
+        .collect();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    Ok(format!(
+        "cpu: {model} ({cores} cores)\ncpu features: {}\n{}\nlibtorch threads: {} (advisor forward: {}, {})",
+        features.join(" "),
+        selftransfer_policy::describe_kernel().map_err(anyhow::Error::msg)?,
+        tch::get_num_threads(),
+        selftransfer_policy::advisor_torch_threads().map_err(anyhow::Error::msg)?,
+        selftransfer_policy::ADVISOR_THREADS_ENV,
+    ))
 }

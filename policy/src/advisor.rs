@@ -11,6 +11,26 @@ use tch::{CModule, Device, IValue, Kind, Tensor};
 use crate::actor::copy_to_slice;
 use crate::{GaussianActor, SnapshotError};
 
+/// The environment variable that sets the libtorch threads of the advisor's forward pass.
+pub const ADVISOR_THREADS_ENV: &str = "SELFTRANSFER_ADVISOR_THREADS";
+
+/// libtorch threads for the advisor's forward pass, wherever it runs (the advisor service's
+/// engine, `advise --snapshot`, the rollout worker): `SELFTRANSFER_ADVISOR_THREADS`, default 1.
+/// One value for every path, because the thread count can change the last bits of a matrix
+/// product, and the paths must answer alike. One thread is also the fastest for the service: a
+/// batch's forward is small and the intersections run on their own threads.
+pub fn advisor_torch_threads() -> Result<i32, String> {
+    match std::env::var(ADVISOR_THREADS_ENV) {
+        Err(_) => Ok(1),
+        Ok(v) => match v.trim().parse::<i32>() {
+            Ok(n) if (1..=1024).contains(&n) => Ok(n),
+            _ => Err(format!(
+                "{ADVISOR_THREADS_ENV}={v:?}: must be a whole number of threads from 1 to 1024"
+            )),
+        },
+    }
+}
+
 /// Anything that maps observations to the pre-tanh Gaussian `(mean, log_std)`: our actor, or
 /// a loaded advisor (snapshot or TorchScript). What `eval` and `render` act with.
 pub trait GaussianPolicy {

@@ -6,7 +6,8 @@
 //!
 //! The code is written once, generic over `FMA`, and compiled three times: for AVX-512
 //! (`avx512f/bw/dq/vl` + FMA), for AVX2 + FMA and for the target's baseline; `Level::detect`
-//! picks the best the CPU has at run time (once, cached). The AVX-512 and AVX2 builds compute
+//! picks the best the CPU has at run time (once, cached), or the level `SELFTRANSFER_KERNEL`
+//! names (`avx512`, `avx2`, `portable`). The AVX-512 and AVX2 builds compute
 //! bit-identical results (same operations in the same order, no reassociation); the portable
 //! one differs from them in the last bits where it has no FMA.
 
@@ -23,7 +24,7 @@ const CHUNK: usize = 256;
 const JAC_GROUP: usize = 64;
 
 /// Instruction sets the kernel is compiled for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub(crate) enum Level {
     /// AVX-512 F/BW/DQ/VL with FMA (x86-64).
     Avx512,
@@ -36,50 +37,140 @@ pub(crate) enum Level {
 /// Whether the portable build may use `mul_add` (hardware FMA in the baseline).
 const PORTABLE_FMA: bool = cfg!(target_feature = "fma") || cfg!(target_arch = "aarch64");
 
+/// The environment variable that forces a kernel level (`avx512`, `avx2` or `portable`), so
+/// that a machine with AVX-512 also runs the AVX2 and portable paths end to end.
+pub const KERNEL_ENV: &str = "SELFTRANSFER_KERNEL";
+
 impl Level {
-    /// The best level this CPU supports (detected once).
-    pub(crate) fn detect() -> Level {
-        use std::sync::atomic::{AtomicU8, Ordering};
-        static CACHE: AtomicU8 = AtomicU8::new(0);
-        match CACHE.load(Ordering::Relaxed) {
-            1 => Level::Avx512,
-            2 => Level::Avx2,
-            3 => Level::Portable,
-            _ => {
-                let level = Self::available()[0];
-                let code = match level {
-                    Level::Avx512 => 1,
-                    Level::Avx2 => 2,
-                    Level::Portable => 3,
-                };
-                CACHE.store(code, Ordering::Relaxed);
-                level
-            }
+    /// Every level the kernel is compiled for, best first.
+    pub(crate) const ALL: [Level; 3] = [Level::Avx512, Level::Avx2, Level::Portable];
+
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Level::Avx512 => "avx512",
+            Level::Avx2 => "avx2",
+            Level::Portable => "portable",
         }
     }
 
-    /// Every level this CPU supports, best first (the tests run each).
+    fn parse(name: &str) -> Option<Level> {
+        Self::ALL.into_iter().find(|l| l.name() == name.trim())
+    }
+
+    /// The CPU features this level needs that this CPU lacks (empty: it can run).
+    pub(crate) fn missing_features(self) -> Vec<&'static str> {
+        let needs: &[&str] = match self {
+            Level::Avx512 => &["avx512f", "avx512bw", "avx512dq", "avx512vl", "avx2", "fma"],
+            Level::Avx2 => &["avx2", "fma"],
+            Level::Portable => &[],
+        };
+        needs
+            .iter()
+            .copied()
+            .filter(|&f| !cpu_has(f))
+            .collect()
+    }
+
+    /// The level the kernel runs at: `SELFTRANSFER_KERNEL` when set, else the best level this
+    /// CPU supports. Decided once per process; `selected` reports a bad override as an error,
+    /// and `detect` panics on one (binaries call `selected` at start-up).
+    pub(crate) fn detect() -> Level {
+        match Self::selected() {
+            Ok(level) => level,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    /// The level the kernel runs at, or why `SELFTRANSFER_KERNEL` cannot be honoured.
+    pub(crate) fn selected() -> Result<Level, String> {
+        static SELECTED: std::sync::OnceLock<Result<Level, String>> = std::sync::OnceLock::new();
+        SELECTED
+            .get_or_init(|| match std::env::var(KERNEL_ENV) {
+                Err(_) => Ok(Self::supported()[0]),
+                Ok(name) => Self::forced(&name),
+            })
+            .clone()
+    }
+
+    fn forced(name: &str) -> Result<Level, String> {
+        let level = Self::parse(name).ok_or_else(|| {
+            format!("{KERNEL_ENV}={name:?}: not a kernel level (avx512, avx2 or portable)")
+        })?;
+        let missing = level.missing_features();
+        if missing.is_empty() {
+            Ok(level)
+        } else {
+            Err(format!(
+                "{KERNEL_ENV}={}: this CPU lacks {}",
+                level.name(),
+                missing.join(", ")
+            ))
+        }
+    }
+
+    /// Every level this CPU supports, best first, whatever `SELFTRANSFER_KERNEL` says.
+    fn supported() -> Vec<Level> {
+        Self::ALL
+            .into_iter()
+            .filter(|l| l.missing_features().is_empty())
+            .collect()
+    }
+
+    /// The levels the tests run: the selected level and every supported level below it (so a
+    /// forced `avx2` keeps AVX-512 out of the whole suite). Each level left out is reported on
+    /// stderr with the reason.
     pub(crate) fn available() -> Vec<Level> {
-        let mut v = Vec::with_capacity(3);
-        #[cfg(target_arch = "x86_64")]
-        {
-            let fma = std::arch::is_x86_feature_detected!("fma");
-            if fma
-                && std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512bw")
-                && std::arch::is_x86_feature_detected!("avx512dq")
-                && std::arch::is_x86_feature_detected!("avx512vl")
-                && std::env::var_os("SELFTRANSFER_NO_AVX512").is_none()
-            {
-                v.push(Level::Avx512);
-            }
-            if fma && std::arch::is_x86_feature_detected!("avx2") {
-                v.push(Level::Avx2);
+        let top = Self::detect();
+        let mut levels = Vec::with_capacity(3);
+        for level in Self::ALL {
+            let missing = level.missing_features();
+            if !missing.is_empty() {
+                eprintln!("kernel level {} skipped: the CPU lacks {}", level.name(), missing.join(", "));
+            } else if level < top {
+                eprintln!("kernel level {} skipped: {KERNEL_ENV} selects {}", level.name(), top.name());
+            } else {
+                levels.push(level);
             }
         }
-        v.push(Level::Portable);
-        v
+        levels
     }
+}
+
+/// Whether this CPU has an x86 feature (never, on other architectures).
+fn cpu_has(feature: &str) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match feature {
+            "avx512f" => std::arch::is_x86_feature_detected!("avx512f"),
+            "avx512bw" => std::arch::is_x86_feature_detected!("avx512bw"),
+            "avx512dq" => std::arch::is_x86_feature_detected!("avx512dq"),
+            "avx512vl" => std::arch::is_x86_feature_detected!("avx512vl"),
+            "avx2" => std::arch::is_x86_feature_detected!("avx2"),
+            "fma" => std::arch::is_x86_feature_detected!("fma"),
+            _ => false,
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = feature;
+        false
+    }
+}
+
+/// The kernel level in use and the levels this CPU supports, for start-up checks and logs.
+pub fn describe() -> Result<String, String> {
+    let level = Level::selected()?;
+    let supported: Vec<&str> = Level::supported().iter().map(|l| l.name()).collect();
+    let how = if std::env::var_os(KERNEL_ENV).is_some() {
+        format!("forced by {KERNEL_ENV}")
+    } else {
+        "the best this CPU supports".to_owned()
+    };
+    Ok(format!(
+        "intersection kernel: {} ({how}; supported: {})",
+        level.name(),
+        supported.join(", ")
+    ))
 }
 
 /// Per-dimension constants of one query.
@@ -120,7 +211,8 @@ pub(crate) fn draw_and_score(
         }
         None => (false, &mut empty[..]),
     };
-    // SAFETY: each `Level` other than `Portable` is only detected when the CPU has its features.
+    // SAFETY: a `Level` other than `Portable` is only selected (detected, or forced and checked)
+    // when the CPU has its features.
     unsafe {
         match (level, min) {
             #[cfg(target_arch = "x86_64")]
@@ -504,6 +596,27 @@ mod tests {
                 run(level, d, n_pad, 7);
             }
         }
+    }
+
+    #[test]
+    fn a_forced_level_is_honoured_only_where_the_cpu_has_it() {
+        assert_eq!(Level::forced("portable"), Ok(Level::Portable));
+        let err = Level::forced("avx9").unwrap_err();
+        assert!(err.contains("not a kernel level"), "{err}");
+        for level in Level::ALL {
+            match Level::forced(level.name()) {
+                Ok(l) => assert_eq!(l, level),
+                Err(e) => {
+                    assert!(!level.missing_features().is_empty(), "{e}");
+                    assert!(e.contains("this CPU lacks"), "{e}");
+                    eprintln!("{} cannot be forced here: {e}", level.name());
+                }
+            }
+        }
+        // The selected level is one the tests run, and nothing above it is.
+        let available = Level::available();
+        assert_eq!(available[0], Level::detect());
+        assert_eq!(available.last(), Some(&Level::Portable));
     }
 
     #[test]

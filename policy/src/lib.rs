@@ -17,9 +17,12 @@ mod scale;
 mod snapshot;
 
 pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers};
-pub use advisor::{AdvisorError, AdvisorPolicy, GaussianPolicy};
+pub use advisor::{
+    ADVISOR_THREADS_ENV, AdvisorError, AdvisorPolicy, GaussianPolicy, advisor_torch_threads,
+};
 pub use device::parse_device;
 pub use flat::FlatParams;
+pub use kernel::{KERNEL_ENV, describe as describe_kernel};
 pub use scale::ActionScale;
 pub use snapshot::{SnapshotError, SnapshotMeta, parse_bundle, read_bundle, write_bundle};
 

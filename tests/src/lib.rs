@@ -1,7 +1,7 @@
 //! Helpers for the end-to-end tests in `tests/`: they run the real `selftransfer` binary.
 
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 
 /// The binary under test: `$SELFTRANSFER_BIN` (set by `scripts/test`), else the release or
@@ -142,12 +142,24 @@ impl Drop for KillOnDrop {
 }
 
 /// A free loopback port (for a service whose address another must know before it starts).
+///
+/// Taken below Linux's ephemeral range (32768-60999 by default), which the kernel hands out to
+/// outgoing connections: a service restarted on its port during a test (while its clients
+/// keep dialling it) can then never find the port taken by one of those connections.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    use std::sync::atomic::{AtomicU32, Ordering};
+    const FIRST: u32 = 20_000;
+    const COUNT: u32 = 12_000;
+    // Each test process starts at its own place in the range; tests within it take turns.
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let start = std::process::id().wrapping_mul(2_654_435_761) % COUNT;
+    for _ in 0..COUNT {
+        let port = (FIRST + (start + NEXT.fetch_add(1, Ordering::Relaxed)) % COUNT) as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
+    panic!("no free loopback port in {FIRST}..{}", FIRST + COUNT)
 }
 
 /// The learner service's `Status` on a loopback port (`None` while it does not answer).
@@ -184,4 +196,15 @@ pub async fn wait_for_status(
         tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     }
     panic!("timed out waiting for {what}; last status {last:?}");
+}
+
+/// The step of the latest checkpoint in a run folder (`checkpoints/step-N`), if any.
+pub fn latest_checkpoint(run: &Path) -> Option<u64> {
+    std::fs::read_dir(run.join("checkpoints"))
+        .ok()?
+        .filter_map(|e| {
+            let name = e.ok()?.file_name().into_string().ok()?;
+            name.strip_prefix("step-")?.parse().ok()
+        })
+        .max()
 }

@@ -23,9 +23,21 @@ fn advisor(port: u16, token: &Path) -> Service {
     ])
 }
 
-fn learner(port: u16, advisor_port: u16, token: &Path, out: &Path, extra: &[&str]) -> Service {
+/// Steps of the first learner: far more than the test's phases take on any machine, so the run
+/// never ends under the test; the test ends it by resuming with a budget just past the resume.
+const OPEN_ENDED_STEPS: u64 = 10_000_000;
+
+fn learner(
+    port: u16,
+    advisor_port: u16,
+    token: &Path,
+    out: &Path,
+    steps: u64,
+    extra: &[&str],
+) -> Service {
     let listen = format!("127.0.0.1:{port}");
     let advisor_addr = format!("127.0.0.1:{advisor_port}");
+    let steps = steps.to_string();
     let mut args = vec![
         "learner",
         "--listen",
@@ -43,7 +55,7 @@ fn learner(port: u16, advisor_port: u16, token: &Path, out: &Path, extra: &[&str
         "--seed",
         "5",
         "--steps",
-        "3600",
+        &steps,
         "--advisor-episodes",
         "4",
         "--candidates",
@@ -137,6 +149,7 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         advisor_port,
         &token,
         &out,
+        OPEN_ENDED_STEPS,
         &["--metrics-listen", &learner_metrics],
     );
     let mut a1 = actor_with(
@@ -146,11 +159,21 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         "a1",
         &["--metrics-listen", &actor_metrics],
     );
-    let mut a2 = actor(learner_port, advisor_port, "1", "a2");
+    let a2_metrics = format!("127.0.0.1:{}", free_port());
+    let mut a2 = actor_with(
+        learner_port,
+        advisor_port,
+        "1",
+        "a2",
+        &["--metrics-listen", &a2_metrics],
+    );
 
-    // Self-Transfer: after 4 episodes the advisor service serves the frozen actor.
-    let s = wait_for(learner_port, "the switch", |s| s.advisor_version == 1).await;
-    assert_eq!(s.live_actors, 2);
+    // Self-Transfer: after 4 episodes the advisor service serves the frozen actor (a2 may
+    // still be starting when a1 alone has played them).
+    wait_for(learner_port, "the switch and both actors", |s| {
+        s.advisor_version == 1 && s.live_actors == 2
+    })
+    .await;
 
     // Both the learner and the actor serve Prometheus metrics.
     let text = selftransfer_e2e::http_get(&learner_metrics, "/metrics");
@@ -184,7 +207,25 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     }
 
     // An actor dies mid-episode: its unfinished episode is dropped, training goes on, and a
-    // new actor joins.
+    // new actor joins. a2 (one env, 200-step episodes, batches of 7) is killed at least 20 steps
+    // into an episode and 20 before its end, so some of the episode has reached the learner.
+    let start = Instant::now();
+    loop {
+        let text = selftransfer_e2e::http_get(&a2_metrics, "/metrics");
+        let steps = text
+            .lines()
+            .find_map(|l| l.strip_prefix("selftransfer_actor_steps_total "))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .unwrap_or(0.0) as u64;
+        if steps > 200 && (20..180).contains(&(steps % 200)) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "a2 never got mid-episode: {text}"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
     a2.kill();
     let s = wait_for(learner_port, "the dead actor's drop", |s| {
         s.live_actors == 1
@@ -220,19 +261,22 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     // version continue; the actors register again by themselves.
     let s = wait_for(learner_port, "a checkpoint", |s| s.env_steps >= 1600).await;
     learner_service.kill();
-    let checkpoints: Vec<u64> = std::fs::read_dir(out.join("checkpoints"))
-        .unwrap()
-        .filter_map(|e| {
-            let name = e.unwrap().file_name().into_string().unwrap();
-            name.strip_prefix("step-").and_then(|n| n.parse().ok())
-        })
-        .collect();
-    let latest = *checkpoints.iter().max().expect("a checkpoint");
+    let latest = selftransfer_e2e::latest_checkpoint(&out).expect("a checkpoint");
     assert!(
         latest >= 400 && latest <= s.env_steps + 400,
-        "{checkpoints:?} vs {s:?}"
+        "{latest} vs {s:?}"
     );
-    let _learner_again = learner(learner_port, advisor_port, &token, &out, &["--resume"]);
+    // The resumed learner's budget ends the run 1600 steps after its checkpoint (a resumed run
+    // takes the budget of its command line).
+    let budget = latest + 1600;
+    let _learner_again = learner(
+        learner_port,
+        advisor_port,
+        &token,
+        &out,
+        budget,
+        &["--resume"],
+    );
     let resumed = status(learner_port)
         .await
         .expect("the resumed learner answers");
@@ -247,7 +291,7 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         s.phase == pb::ActPhase::Done as i32
     })
     .await;
-    assert!(done.env_steps >= 3600);
+    assert!(done.env_steps >= budget, "{done:?}");
     assert!((done.updates_per_insert - 1.0).abs() < 0.05, "{done:?}");
 
     // The run folder is the embedded run's: one row per episode, the switch after episode 4,

@@ -11,9 +11,20 @@ use selftransfer_proto::v1 as pb;
 use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
 
-fn learner(k: u32, port: u16, partner: u16, out: &Path, extra: &[&str]) -> Service {
+/// Steps of both learners together (method dpd gives each half) until the test ends the runs:
+/// far more than the test's phases take on any machine. The test ends each run by resuming it
+/// with a budget just past its checkpoint.
+const OPEN_ENDED_STEPS: u64 = 20_000_000;
+
+/// The `--steps` (both learners together) that ends a learner's run 800 steps after its
+/// latest checkpoint.
+fn budget_past_checkpoint(out: &Path) -> u64 {
+    2 * (selftransfer_e2e::latest_checkpoint(out).expect("a checkpoint") + 800)
+}
+
+fn learner(k: u32, port: u16, partner: u16, out: &Path, steps: u64, extra: &[&str]) -> Service {
     let (listen, partner) = (format!("127.0.0.1:{port}"), format!("127.0.0.1:{partner}"));
-    let k = k.to_string();
+    let (k, steps) = (k.to_string(), steps.to_string());
     let mut args = vec![
         "learner",
         "--listen",
@@ -30,9 +41,8 @@ fn learner(k: u32, port: u16, partner: u16, out: &Path, extra: &[&str]) -> Servi
         "sb3",
         "--seed",
         "3",
-        // Long enough that learner 0 is still training when learner 1 is back from its restart.
         "--steps",
-        "16000",
+        &steps,
         "--hidden",
         "32,32",
         "--batch-size",
@@ -106,8 +116,8 @@ async fn two_learners_distil_from_each_other_and_survive_a_partner_restart() {
     let dir = tempfile::tempdir().unwrap();
     let (p0, p1) = (free_port(), free_port());
     let (out0, out1) = (dir.path().join("learner-0"), dir.path().join("learner-1"));
-    let l0 = learner(0, p0, p1, &out0, &[]);
-    let mut l1 = learner(1, p1, p0, &out1, &[]);
+    let mut l0 = learner(0, p0, p1, &out0, OPEN_ENDED_STEPS, &[]);
+    let mut l1 = learner(1, p1, p0, &out1, OPEN_ENDED_STEPS, &[]);
 
     // Before any transition there is nothing to serve; bad sizes are refused.
     let e = distill_batches(p0, 64, 1).await.unwrap_err();
@@ -151,7 +161,10 @@ async fn two_learners_distil_from_each_other_and_survive_a_partner_restart() {
     assert!(during.updates > before.updates);
 
     // It comes back from its checkpoint (distillation optimiser included) and both distil again.
-    let _l1 = learner(1, p1, p0, &out1, &["--resume"]);
+    // Its run now ends 800 steps after the checkpoint; a finished learner still serves its
+    // partner.
+    let budget1 = budget_past_checkpoint(&out1);
+    let _l1 = learner(1, p1, p0, &out1, budget1, &["--resume"]);
     let _a1 = actor(p1, "a1-again");
     let resumed = wait_for(p1, "learner 1 to resume", |s| s.env_steps > 0).await;
     assert!(
@@ -164,18 +177,22 @@ async fn two_learners_distil_from_each_other_and_survive_a_partner_restart() {
     })
     .await;
 
-    // Both finish their halves of --steps (8,000 each) and write their run folders.
+    // Learner 0 is restarted with a budget that ends its run too (its actor registers again by
+    // itself); both finish and write their run folders.
+    l0.kill();
+    let budget0 = budget_past_checkpoint(&out0);
+    let _l0 = learner(0, p0, p1, &out0, budget0, &["--resume"]);
     for port in [p0, p1] {
         wait_for(port, "the run to finish", |s| {
             s.phase == pb::ActPhase::Done as i32
         })
         .await;
     }
-    for out in [&out0, &out1] {
+    for (out, budget) in [(&out0, budget0), (&out1, budget1)] {
         let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         assert!(metrics.lines().count() > 5, "{metrics}");
         let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
-        assert!(config.contains("steps = 8000"), "{config}");
+        let half = format!("steps = {}", budget / 2);
+        assert!(config.contains(&half), "{half}: {config}");
     }
-    drop(l0);
 }

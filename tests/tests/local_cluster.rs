@@ -173,6 +173,13 @@ fn bench_cluster_reports_each_case() {
     for l in &lines {
         let steps = l["env_steps"].as_u64().unwrap();
         let updates = l["updates"].as_u64().unwrap();
+        // The steady window needs two status polls past the warm-up: a run too short (a fast
+        // machine) has none, and says so with null.
+        assert!(l["run_steps_per_sec"].as_f64().unwrap() > 0.0, "{l}");
+        match &l["steady_steps_per_sec"] {
+            serde_json::Value::Null => assert!(l["steady_window_s"].is_null(), "{l}"),
+            rate => assert!(rate.as_f64().unwrap() > 0.0, "{l}"),
+        }
         if l["updates_per_step"] == 1.0 {
             assert!(steps >= 800, "{l}");
             assert_eq!(
@@ -180,8 +187,6 @@ fn bench_cluster_reports_each_case() {
                 steps - 200,
                 "one update per step past the warm-up: {l}"
             );
-            let rate = l["steady_steps_per_sec"].as_f64().expect("a steady window");
-            assert!(rate > 1.0, "{l}");
         } else {
             assert!(steps >= 20_000, "{l}");
             assert_eq!(updates, 0, "{l}");
