@@ -64,11 +64,7 @@ impl Level {
             Level::Avx2 => &["avx2", "fma"],
             Level::Portable => &[],
         };
-        needs
-            .iter()
-            .copied()
-            .filter(|&f| !cpu_has(f))
-            .collect()
+        needs.iter().copied().filter(|&f| !cpu_has(f)).collect()
     }
 
     /// The level the kernel runs at: `SELFTRANSFER_KERNEL` when set, else the best level this
@@ -119,15 +115,24 @@ impl Level {
     /// The levels the tests run: the selected level and every supported level below it (so a
     /// forced `avx2` keeps AVX-512 out of the whole suite). Each level left out is reported on
     /// stderr with the reason.
+    #[cfg(test)]
     pub(crate) fn available() -> Vec<Level> {
         let top = Self::detect();
         let mut levels = Vec::with_capacity(3);
         for level in Self::ALL {
             let missing = level.missing_features();
             if !missing.is_empty() {
-                eprintln!("kernel level {} skipped: the CPU lacks {}", level.name(), missing.join(", "));
+                eprintln!(
+                    "kernel level {} skipped: the CPU lacks {}",
+                    level.name(),
+                    missing.join(", ")
+                );
             } else if level < top {
-                eprintln!("kernel level {} skipped: {KERNEL_ENV} selects {}", level.name(), top.name());
+                eprintln!(
+                    "kernel level {} skipped: {KERNEL_ENV} selects {}",
+                    level.name(),
+                    top.name()
+                );
             } else {
                 levels.push(level);
             }
@@ -166,8 +171,21 @@ pub fn describe() -> Result<String, String> {
     } else {
         "the best this CPU supports".to_owned()
     };
+    let unsupported: Vec<String> = Level::ALL
+        .into_iter()
+        .filter_map(|l| {
+            let missing = l.missing_features();
+            (!missing.is_empty())
+                .then(|| format!("{} (the CPU lacks {})", l.name(), missing.join(", ")))
+        })
+        .collect();
+    let skipped = if unsupported.is_empty() {
+        String::new()
+    } else {
+        format!("; its tests skip {}", unsupported.join(", "))
+    };
     Ok(format!(
-        "intersection kernel: {} ({how}; supported: {})",
+        "intersection kernel: {} ({how}; supported: {}{skipped})",
         level.name(),
         supported.join(", ")
     ))

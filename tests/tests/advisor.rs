@@ -475,7 +475,10 @@ async fn load_advisor_needs_the_token_and_swaps_without_dropping_queries() {
         })
         .collect();
     for _ in 0..4 {
-        first_answers.recv().await.expect("every caller answers before the swap");
+        first_answers
+            .recv()
+            .await
+            .expect("every caller answers before the swap");
     }
     let swapped = c
         .load_advisor(with_token(load(5), TOKEN))
