@@ -1,6 +1,7 @@
 //! A typed client of the advisor service for rollout workers and external Rust controllers:
-//! errors that say which side failed, and retries with exponential backoff for the transient
-//! ones (UNAVAILABLE, RESOURCE_EXHAUSTED).
+//! errors that say which side failed, a deadline on every attempt (a peer that hangs without
+//! closing its connection is given up on), and retries with exponential backoff for the
+//! transient failures (UNAVAILABLE, RESOURCE_EXHAUSTED, DEADLINE_EXCEEDED).
 
 use std::time::Duration;
 
@@ -50,6 +51,8 @@ pub struct RetryPolicy {
     pub attempts: u32,
     pub first_backoff: Duration,
     pub max_backoff: Duration,
+    /// Each attempt's deadline (sent as `grpc-timeout` and enforced here).
+    pub deadline: Duration,
 }
 
 impl Default for RetryPolicy {
@@ -58,6 +61,7 @@ impl Default for RetryPolicy {
             attempts: 5,
             first_backoff: Duration::from_millis(10),
             max_backoff: Duration::from_secs(1),
+            deadline: Duration::from_secs(10),
         }
     }
 }
@@ -88,7 +92,11 @@ pub fn endpoint(addr: &str) -> Result<Endpoint, ClientError> {
         })?
         .tcp_nodelay(true)
         .connect_timeout(Duration::from_secs(5))
-        .http2_keep_alive_interval(Duration::from_secs(30));
+        // A peer that stops answering pings (a hung process, a partition) is dropped within
+        // about 20 s, even on an idle connection, so that calls fail over instead of hanging.
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(10))
+        .keep_alive_while_idle(true);
     match tls {
         Some(config) => {
             endpoint
@@ -154,7 +162,15 @@ impl AdvisorClient {
         let mut backoff = self.retry.first_backoff;
         let attempts = self.retry.attempts.max(1);
         for attempt in 1..=attempts {
-            match call(self.inner.clone()).await {
+            let answer = tokio::time::timeout(self.retry.deadline, call(self.inner.clone()))
+                .await
+                .unwrap_or_else(|_| {
+                    Err(Status::deadline_exceeded(format!(
+                        "no answer within {:?}",
+                        self.retry.deadline
+                    )))
+                });
+            match answer {
                 Ok(response) => return Ok(response.into_inner()),
                 Err(status) if is_transient(status.code()) => {
                     if attempt == attempts {
@@ -234,7 +250,10 @@ impl AdvisorClient {
 }
 
 fn is_transient(code: Code) -> bool {
-    matches!(code, Code::Unavailable | Code::ResourceExhausted)
+    matches!(
+        code,
+        Code::Unavailable | Code::ResourceExhausted | Code::DeadlineExceeded
+    )
 }
 
 /// Backoff times a factor in [0.5, 1.5), so that many clients do not retry in lockstep.

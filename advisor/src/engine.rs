@@ -5,7 +5,9 @@
 //! load (jobs older than the wait) it only drains what is already queued. One forward pass of
 //! the advisor serves the whole batch; the intersections then run in parallel across states on
 //! a rayon pool. A new advisor is swapped in between batches, so no query is dropped and every
-//! answer names the version that computed it.
+//! answer names the version that computed it. A job whose advisor output or answer is not
+//! finite gets its own error; a batch that fails (a forward pass that raises, or a panic) is
+//! answered again one job at a time, so only the job that fails gets INTERNAL.
 
 use std::cell::RefCell;
 use std::panic::AssertUnwindSafe;
@@ -14,7 +16,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
-use rand::{RngCore, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use selftransfer_policy::AdvisorPolicy;
@@ -72,7 +74,7 @@ pub struct Job {
     pub enqueued: Instant,
 }
 
-/// Per-state results, flat like the requests.
+/// Per-state results, flat like the requests, or the job's error.
 #[derive(Debug)]
 pub enum Answer {
     Intersect {
@@ -92,6 +94,43 @@ pub enum Answer {
         log_std: Vec<f32>,
         version: u64,
     },
+    /// The job failed; the caller gets this status.
+    Failed {
+        code: tonic::Code,
+        message: String,
+    },
+}
+
+impl Answer {
+    fn failed(code: tonic::Code, message: impl Into<String>) -> Self {
+        Self::Failed {
+            code,
+            message: message.into(),
+        }
+    }
+
+    /// The first state whose answer holds a non-finite value (samples all belong to state 0).
+    fn non_finite_state(&self, d: usize) -> Option<usize> {
+        match self {
+            Self::Intersect { actions, .. } => non_finite_row(actions, d),
+            Self::Sample { actions, .. } => non_finite_row(actions, d).map(|_| 0),
+            Self::Act {
+                actions,
+                mean,
+                log_std,
+                ..
+            } => [actions, mean, log_std]
+                .into_iter()
+                .filter_map(|v| non_finite_row(v, d))
+                .min(),
+            Self::Failed { .. } => None,
+        }
+    }
+}
+
+/// The row (of `d` values) of the first non-finite value.
+fn non_finite_row(values: &[f32], d: usize) -> Option<usize> {
+    values.iter().position(|v| !v.is_finite()).map(|i| i / d)
 }
 
 /// A replacement advisor, parsed and checked by the caller.
@@ -280,27 +319,65 @@ impl Engine {
         let _ = swap.done.send(previous);
     }
 
-    /// Answers every job of the batch. A panic (a bug, or a TorchScript module misbehaving)
-    /// fails this batch only: its callers get INTERNAL and the engine keeps serving.
+    /// Answers every job of the batch. A batch that fails (the forward pass raises, or a bug
+    /// or a TorchScript module panics) is answered again one job at a time, so that only the
+    /// jobs that fail alone get INTERNAL; the engine keeps serving.
     fn answer(&mut self, batch: &mut Vec<Job>) {
         let states: usize = batch.iter().map(|j| self.states_of(j)).sum();
         self.metrics.batch_states.observe(states as f64);
         self.metrics.batch_jobs.observe(batch.len() as f64);
-        let result = std::panic::catch_unwind(AssertUnwindSafe(|| self.compute(batch)));
-        match result {
+        match self.guarded(batch) {
             Ok(answers) => {
                 for (job, answer) in batch.drain(..).zip(answers) {
                     let _ = job.reply.send(answer);
                 }
             }
+            Err(failure) if batch.len() == 1 => {
+                let job = batch.pop().expect("one job");
+                let _ = job.reply.send(failure);
+            }
             Err(_) => {
-                tracing::error!(jobs = batch.len(), "advisor engine panicked on a batch");
-                batch.clear(); // dropping the reply senders tells the callers
+                tracing::warn!(
+                    jobs = batch.len(),
+                    "a batch failed; answering its jobs one by one"
+                );
+                for job in batch.drain(..) {
+                    let answer = match self.guarded(std::slice::from_ref(&job)) {
+                        Ok(mut answers) => answers.pop().expect("one answer per job"),
+                        Err(failure) => failure,
+                    };
+                    let _ = job.reply.send(answer);
+                }
             }
         }
     }
 
-    fn compute(&mut self, batch: &[Job]) -> Vec<Answer> {
+    /// Computes the answers of `batch` under a panic guard; a forward pass that fails or a
+    /// panic is returned as the INTERNAL answer for its jobs.
+    fn guarded(&mut self, batch: &[Job]) -> Result<Vec<Answer>, Answer> {
+        let result = std::panic::catch_unwind(AssertUnwindSafe(|| self.compute(batch)));
+        match result {
+            Ok(Ok(answers)) => Ok(answers),
+            Ok(Err(reason)) => {
+                let reason = crate::validate::brief(&reason);
+                tracing::error!(jobs = batch.len(), %reason, "the advisor's forward pass failed");
+                Err(Answer::failed(
+                    tonic::Code::Internal,
+                    format!("the advisor failed on this request: {reason}"),
+                ))
+            }
+            Err(_) => {
+                tracing::error!(jobs = batch.len(), "advisor engine panicked on a batch");
+                Err(Answer::failed(
+                    tonic::Code::Internal,
+                    "the advisor failed on this request (see the server log)",
+                ))
+            }
+        }
+    }
+
+    /// The answers of `batch`, or why the advisor's forward pass failed.
+    fn compute(&mut self, batch: &[Job]) -> Result<Vec<Answer>, String> {
         let d = self.advisor.act_dim();
         self.obs.clear();
         for job in batch {
@@ -310,7 +387,7 @@ impl Engine {
         self.mean.resize(states * d, 0.0);
         self.log_std.resize(states * d, 0.0);
         self.advisor
-            .gaussian_params(&self.obs, &mut self.mean, &mut self.log_std);
+            .try_gaussian_params(&self.obs, &mut self.mean, &mut self.log_std)?;
         let version = self.version.load(Ordering::Acquire);
         let seeds: Vec<u64> = batch
             .iter()
@@ -326,28 +403,97 @@ impl Engine {
         let (mean, log_std) = (&self.mean, &self.log_std);
         let answer = |((job, seed), span): ((&Job, u64), std::ops::Range<usize>), parallel| {
             let advisor = (&mean[span.clone()], &log_std[span]);
-            answer_job(job, advisor, d, seed, version, parallel)
+            let bad_input = [advisor.0, advisor.1]
+                .into_iter()
+                .filter_map(|v| non_finite_row(v, d))
+                .min();
+            if let Some(state) = bad_input {
+                return Answer::failed(
+                    tonic::Code::InvalidArgument,
+                    format!(
+                        "the advisor's output for state {state} is not finite \
+                         (observation outside the range it was trained on?)"
+                    ),
+                );
+            }
+            let reply = answer_job(job, advisor, d, seed, version, parallel);
+            match reply.non_finite_state(d) {
+                Some(state) => Answer::failed(
+                    tonic::Code::InvalidArgument,
+                    format!(
+                        "the action for state {state} is not finite (inputs outside the range \
+                         the advisor was trained on?)"
+                    ),
+                ),
+                None => reply,
+            }
         };
         if states <= INLINE_STATES {
             // Handing one or two states to the pool costs two thread wake-ups, more than the
             // work itself (tens of microseconds).
-            return batch
+            return Ok(batch
                 .iter()
                 .zip(seeds)
                 .zip(spans)
                 .map(|item| answer(item, false))
-                .collect();
+                .collect());
         }
         // Jobs and, within each, states run in parallel: a batch of 64 one-state requests
         // spreads over the workers as well as one 64-state request does.
-        self.pool.install(|| {
+        Ok(self.pool.install(|| {
             batch
                 .par_iter()
                 .zip(seeds)
                 .zip(spans)
                 .map(|item| answer(item, true))
                 .collect()
-        })
+        }))
+    }
+}
+
+/// Observations a new advisor is tried on before it is swapped in: zeros, then fixed
+/// standard-normal draws.
+const PROBE_STATES: usize = 8;
+
+/// Runs `advisor` on a zero observation and a few fixed standard-normal ones; refuses one
+/// whose forward pass fails or panics, or whose Gaussian is not finite. Returns why.
+pub fn probe(advisor: &AdvisorPolicy) -> Result<(), String> {
+    let (obs_dim, d) = (advisor.obs_dim(), advisor.act_dim());
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5e1f_7a45);
+    let mut obs = vec![0.0f32; obs_dim];
+    while obs.len() < PROBE_STATES * obs_dim {
+        // Box-Muller; 1 - u lies in (0, 1], so the logarithm is finite.
+        let (u, v): (f64, f64) = (rng.random(), rng.random());
+        let r = (-2.0 * (1.0 - u).ln()).sqrt();
+        obs.push((r * (std::f64::consts::TAU * v).cos()) as f32);
+    }
+    let (mut mean, mut log_std) = (
+        vec![0.0f32; PROBE_STATES * d],
+        vec![0.0f32; PROBE_STATES * d],
+    );
+    let ran = std::panic::catch_unwind(AssertUnwindSafe(|| {
+        advisor.try_gaussian_params(&obs, &mut mean, &mut log_std)
+    }));
+    match ran {
+        Err(_) => return Err("the advisor panicked on a probe observation".into()),
+        Ok(Err(e)) => {
+            return Err(format!(
+                "the advisor fails on a probe observation: {}",
+                crate::validate::brief(&e)
+            ));
+        }
+        Ok(Ok(())) => {}
+    }
+    let bad = [&mean, &log_std]
+        .into_iter()
+        .filter_map(|v| non_finite_row(v, d))
+        .min();
+    match bad {
+        Some(0) => Err("the advisor's output for a zero observation is not finite".into()),
+        Some(_) => {
+            Err("the advisor's output for a standard-normal observation is not finite".into())
+        }
+        None => Ok(()),
     }
 }
 
@@ -432,5 +578,86 @@ fn answer_job(
                 version,
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_seed};
+    use tch::Device;
+
+    fn actor(hidden: Vec<usize>) -> GaussianActor {
+        let mut config = ActorConfig::new(3, 2, ActionScale::new(vec![-1.0; 2], vec![1.0; 2]));
+        config.hidden = hidden;
+        with_torch_seed(0, || GaussianActor::new(config, Device::Cpu))
+    }
+
+    fn fill(actor: &GaussianActor, value: f64) {
+        tch::no_grad(|| {
+            let _ = actor.params.flat.shallow_clone().fill_(value);
+        });
+    }
+
+    #[test]
+    fn probe_refuses_an_advisor_with_non_finite_outputs() {
+        let a = actor(vec![16, 16]);
+        let advisor = AdvisorPolicy::Native(a);
+        assert_eq!(probe(&advisor), Ok(()));
+        if let AdvisorPolicy::Native(a) = &advisor {
+            fill(a, f64::NAN);
+        }
+        let err = probe(&advisor).unwrap_err();
+        assert!(err.contains("not finite"), "{err}");
+    }
+
+    #[test]
+    fn a_non_finite_output_fails_its_own_job_only() {
+        // All weights 1: an observation of 3e38 overflows to an infinite mean, 0.1 does not.
+        let a = actor(vec![4]);
+        fill(&a, 1.0);
+        let config = EngineConfig {
+            max_batch_wait: Duration::from_millis(200),
+            workers: 1,
+            ..EngineConfig::default()
+        };
+        let metrics = Arc::new(Metrics::default());
+        let engine = start(AdvisorPolicy::Native(a), 0, "init", config, metrics).unwrap();
+        let ask = |obs: Vec<f32>| {
+            let (reply, answer) = oneshot::channel();
+            let job = Job {
+                obs,
+                query: Query::Act {
+                    deterministic: true,
+                },
+                seed: Some(1),
+                reply,
+                enqueued: Instant::now(),
+            };
+            engine.submit(job).unwrap();
+            answer
+        };
+        let huge = ask([0.1, 0.1, 0.1, 3e38, 3e38, 3e38].to_vec());
+        let fine = ask(vec![0.1; 3]);
+        match huge.blocking_recv().unwrap() {
+            Answer::Failed { code, message } => {
+                assert_eq!(code, tonic::Code::InvalidArgument);
+                assert!(message.contains("state 1"), "{message}");
+            }
+            other => panic!("expected a failure, got {other:?}"),
+        }
+        match fine.blocking_recv().unwrap() {
+            Answer::Act { actions, mean, .. } => {
+                assert!(actions.iter().chain(&mean).all(|v| v.is_finite()));
+            }
+            other => panic!("expected an answer, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn non_finite_rows_are_found() {
+        assert_eq!(non_finite_row(&[0.0, 1.0, 2.0, 3.0], 2), None);
+        assert_eq!(non_finite_row(&[0.0, 1.0, 2.0, f32::NAN], 2), Some(1));
+        assert_eq!(non_finite_row(&[f32::INFINITY, 1.0], 2), Some(0));
     }
 }

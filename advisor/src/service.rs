@@ -8,6 +8,7 @@ use selftransfer_envs::EnvSpec;
 use selftransfer_policy::AdvisorPolicy;
 use selftransfer_policy::intersection::{self, Method, Source};
 use selftransfer_proto::v1 as pb;
+use subtle::ConstantTimeEq;
 use tch::Device;
 use tokio::sync::oneshot;
 use tokio_stream::Stream;
@@ -15,7 +16,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataMap;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::engine::{Answer, EngineHandle, Job, Query, SubmitError, Swap};
+use crate::engine::{self, Answer, EngineHandle, Job, Query, SubmitError, Swap};
 use crate::metrics::Metrics;
 use crate::validate::{self, Limits};
 
@@ -99,9 +100,13 @@ impl Inner {
             }
             SubmitError::Stopped => Status::unavailable(e.to_string()),
         })?;
-        answer
-            .await
-            .map_err(|_| Status::internal("the advisor failed on this batch (see the server log)"))
+        match answer.await {
+            Ok(Answer::Failed { code, message }) => Err(Status::new(code, message)),
+            Ok(answer) => Ok(answer),
+            Err(_) => Err(Status::internal(
+                "the advisor engine stopped before answering (see the server log)",
+            )),
+        }
     }
 
     async fn intersect(&self, r: pb::IntersectRequest) -> Result<pb::IntersectResponse, Status> {
@@ -121,6 +126,7 @@ impl Inner {
             Method::Sampled | Method::Min => validate::count("candidates", r.candidates, limits)?,
             Method::GaussianProduct | Method::Ppr => 0,
         };
+        validate::work(states, candidates, limits)?;
         let psi = validate::psi(r.psi, limits)?;
         let query = Query::Intersect {
             learner_mean: r.learner_mean,
@@ -197,10 +203,9 @@ impl Inner {
             };
             let advisor = parsed.map_err(|e| match e {
                 selftransfer_policy::AdvisorError::BadShape { .. } => {
-                    Status::failed_precondition(e.to_string())
+                    Status::failed_precondition(validate::brief(&e.to_string()))
                 }
-                // libtorch appends its C++ backtrace; the first line says what was wrong.
-                _ => Status::invalid_argument(first_line(&e.to_string())),
+                _ => Status::invalid_argument(validate::brief(&e.to_string())),
             })?;
             if advisor.obs_dim() != obs_dim || advisor.act_dim() != act_dim {
                 return Err(Status::failed_precondition(format!(
@@ -209,10 +214,16 @@ impl Inner {
                     advisor.act_dim()
                 )));
             }
+            engine::probe(&advisor).map_err(Status::invalid_argument)?;
             Ok(advisor)
         })
         .await
-        .map_err(|e| Status::internal(format!("loading the advisor failed: {e}")))??;
+        .map_err(|e| {
+            Status::internal(format!(
+                "loading the advisor failed: {}",
+                validate::brief(&e.to_string())
+            ))
+        })??;
         let (done, previous) = oneshot::channel();
         self.engine
             .swap(Swap {
@@ -232,19 +243,15 @@ impl Inner {
     }
 }
 
-fn first_line(text: &str) -> String {
-    text.lines().next().unwrap_or_default().to_owned()
-}
-
 /// Checks `authorization: Bearer <token>` against `expected` (in constant time); `what` names
-/// the token in the error ("admin", "actor").
+/// the token in the error ("admin", "actor"). The scheme is case-insensitive (RFC 7235).
 pub fn check_bearer(metadata: &MetadataMap, expected: &str, what: &str) -> Result<(), Status> {
     let given = metadata
         .get("authorization")
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "));
+        .and_then(bearer_token);
     match given {
-        Some(token) if constant_time_eq(token.as_bytes(), expected.as_bytes()) => Ok(()),
+        Some(token) if bool::from(token.as_bytes().ct_eq(expected.as_bytes())) => Ok(()),
         Some(_) => Err(Status::unauthenticated(format!(
             "the {what} token is wrong"
         ))),
@@ -254,9 +261,23 @@ pub fn check_bearer(metadata: &MetadataMap, expected: &str, what: &str) -> Resul
     }
 }
 
-/// Compares secrets in time that does not depend on where they differ.
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+/// The token of an `Authorization` value `Bearer <token>`, the scheme in any case.
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.trim().split_once(' ')?;
+    let token = token.trim_start();
+    (scheme.eq_ignore_ascii_case("bearer") && !token.is_empty()).then_some(token)
+}
+
+/// The status that ends a stream whose `frame`-th inbound message could not be read. tonic
+/// reports a frame that does not decode as INTERNAL; it is the client's error.
+fn inbound_error(frame: u64, status: &Status) -> Status {
+    let message = validate::brief(status.message());
+    match status.code() {
+        tonic::Code::Internal => {
+            Status::invalid_argument(format!("frame {frame} could not be decoded: {message}"))
+        }
+        code => Status::new(code, format!("frame {frame} could not be read: {message}")),
+    }
 }
 
 fn code_of<T>(result: &Result<T, Status>) -> tonic::Code {
@@ -314,8 +335,25 @@ impl pb::advisor_service_server::AdvisorService for AdvisorServer {
         let inner = self.inner.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(4);
         tokio::spawn(async move {
-            // Ends when the client closes its side, the connection breaks, or it stops reading.
-            while let Ok(Some(message)) = inbound.message().await {
+            // Ends when the client closes its side or stops reading; a frame that cannot be
+            // read ends the stream with a status that says why.
+            let mut frame: u64 = 0;
+            loop {
+                frame += 1;
+                let message = match inbound.message().await {
+                    Ok(Some(message)) => message,
+                    Ok(None) => break,
+                    Err(status) => {
+                        let status = inbound_error(frame, &status);
+                        tracing::debug!(
+                            code = ?status.code(),
+                            message = status.message(),
+                            "IntersectStream ended on an unreadable frame"
+                        );
+                        let _ = tx.send(Err(status)).await;
+                        break;
+                    }
+                };
                 let start = Instant::now();
                 let request_id = message.request_id;
                 let result = inner.intersect(message).await;
@@ -351,6 +389,7 @@ impl pb::advisor_service_server::AdvisorService for AdvisorServer {
             let r = request.into_inner();
             validate::batch("observation", &r.observation, inner.engine.obs_dim, 1)?;
             let count = validate::count("count", r.count, &inner.limits)?;
+            validate::work(1, count, &inner.limits)?;
             match inner
                 .call(r.observation, Query::Sample { count }, r.seed)
                 .await?
@@ -428,5 +467,63 @@ impl pb::advisor_service_server::AdvisorService for AdvisorServer {
             .metrics
             .record("LoadAdvisor", code_of(&result), start.elapsed());
         result.map(Response::new)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tonic::Code;
+
+    fn with_authorization(value: &str) -> MetadataMap {
+        let mut metadata = MetadataMap::new();
+        metadata.insert("authorization", value.parse().unwrap());
+        metadata
+    }
+
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive() {
+        for value in [
+            "Bearer s3cret",
+            "bearer s3cret",
+            "BEARER s3cret",
+            "bEaReR  s3cret",
+        ] {
+            assert!(
+                check_bearer(&with_authorization(value), "s3cret", "admin").is_ok(),
+                "{value}"
+            );
+        }
+        for value in [
+            "Bearer s3cre",
+            "Bearer s3cret2",
+            "Basic s3cret",
+            "Bearer",
+            "s3cret",
+        ] {
+            let err = check_bearer(&with_authorization(value), "s3cret", "admin").unwrap_err();
+            assert_eq!(err.code(), Code::Unauthenticated, "{value}");
+        }
+        let err = check_bearer(&MetadataMap::new(), "s3cret", "admin").unwrap_err();
+        assert!(
+            err.message().contains("Bearer <admin token>"),
+            "{}",
+            err.message()
+        );
+        assert_eq!(bearer_token("Bearer  abc"), Some("abc"));
+        assert_eq!(bearer_token("Bearerabc"), None);
+    }
+
+    #[test]
+    fn an_unreadable_frame_names_itself() {
+        let decode = Status::internal("failed to decode Protobuf message: invalid wire type\nmore");
+        let status = inbound_error(2, &decode);
+        assert_eq!(status.code(), Code::InvalidArgument);
+        assert_eq!(
+            status.message(),
+            "frame 2 could not be decoded: failed to decode Protobuf message: invalid wire type"
+        );
+        let large = Status::out_of_range("Error, decoded message length too large");
+        assert_eq!(inbound_error(5, &large).code(), Code::OutOfRange);
     }
 }

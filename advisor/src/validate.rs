@@ -12,6 +12,10 @@ pub struct Limits {
     pub default_candidates: u32,
     pub max_candidates: u32,
     pub max_states_per_request: u32,
+    /// Most advisor candidates one request may ask for, states x candidates: caps a request's
+    /// work (4,096 states at N = 65,536 take seconds and hold up the small queries batched
+    /// with them). The default, 2^24, is 4,096 states at N = 4,096. `Info` does not report it.
+    pub max_candidates_per_request: u64,
     /// Largest message the server decodes or encodes (weights can be large).
     pub max_message_bytes: usize,
     /// The method used when a request says `UNSPECIFIED`.
@@ -25,6 +29,7 @@ impl Default for Limits {
             default_candidates: 4096,
             max_candidates: 65_536,
             max_states_per_request: 4096,
+            max_candidates_per_request: 1 << 24,
             max_message_bytes: 64 << 20,
             default_method: Method::Sampled,
             default_psi: 0.1,
@@ -101,6 +106,19 @@ pub fn count(name: &str, value: Option<u32>, limits: &Limits) -> Result<usize, S
     Ok(n as usize)
 }
 
+/// `states x candidates` within `max_candidates_per_request`.
+pub fn work(states: usize, candidates: usize, limits: &Limits) -> Result<(), Status> {
+    let total = (states as u64).saturating_mul(candidates as u64);
+    let limit = limits.max_candidates_per_request;
+    if total > limit {
+        return Err(Status::out_of_range(format!(
+            "{states} states x {candidates} candidates = {total} in one request; the limit \
+             (max_candidates_per_request) is {limit}: split the request or ask for fewer candidates"
+        )));
+    }
+    Ok(())
+}
+
 pub fn method(value: i32, limits: &Limits) -> Result<Method, Status> {
     if value == IntersectionMethod::Unspecified as i32 {
         return Ok(limits.default_method);
@@ -121,6 +139,19 @@ pub fn psi(value: Option<f64>, limits: &Limits) -> Result<f64, Status> {
         )));
     }
     Ok(psi)
+}
+
+/// Longest error text put into a status message.
+const BRIEF_CHARS: usize = 200;
+
+/// What of an error's text goes into a status message: its first line, at most 200
+/// characters (libtorch appends its C++ backtrace to its errors).
+pub fn brief(text: &str) -> String {
+    let line = text.lines().next().unwrap_or_default().trim_end();
+    match line.char_indices().nth(BRIEF_CHARS) {
+        Some((end, _)) => format!("{}...", &line[..end]),
+        None => line.to_owned(),
+    }
 }
 
 /// The method a proto value names (`None` for UNSPECIFIED or an unknown value).
@@ -206,5 +237,35 @@ mod tests {
             rows_of("mean", &[0.0; 5], 2, 3).unwrap_err().code(),
             Code::InvalidArgument
         );
+    }
+
+    #[test]
+    fn work_per_request_is_capped() {
+        let limits = Limits::default();
+        assert!(work(4096, 4096, &limits).is_ok());
+        assert!(work(1, 65_536, &limits).is_ok());
+        assert!(work(4096, 0, &limits).is_ok());
+        let err = work(4096, 65_536, &limits).unwrap_err();
+        assert_eq!(err.code(), Code::OutOfRange);
+        assert!(
+            err.message().contains("max_candidates_per_request")
+                && err.message().contains("16777216"),
+            "{}",
+            err.message()
+        );
+        assert!(work(usize::MAX, usize::MAX, &limits).is_err());
+    }
+
+    #[test]
+    fn brief_keeps_one_short_line() {
+        assert_eq!(
+            brief("bad shape\nException raised from ...\nframe #0"),
+            "bad shape"
+        );
+        assert_eq!(brief(""), "");
+        let long = "é".repeat(300);
+        let short = brief(&long);
+        assert_eq!(short.chars().count(), BRIEF_CHARS + 3);
+        assert!(short.ends_with("..."));
     }
 }

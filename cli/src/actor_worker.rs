@@ -23,8 +23,8 @@ use selftransfer_policy::GaussianActor;
 use selftransfer_policy::intersection::Params;
 use selftransfer_proto::v1 as pb;
 use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
-use tonic::Code;
 use tonic::transport::Channel;
+use tonic::{Code, Status};
 
 use crate::service_metrics::ActorMetrics;
 
@@ -36,9 +36,9 @@ pub struct ActorArgs {
     /// The advisor service (needed by st-* methods).
     #[arg(long)]
     advisor: Option<String>,
-    /// Environments stepped by this worker.
-    #[arg(long, default_value_t = 1)]
-    envs: usize,
+    /// Environments stepped by this worker (1 to 4096).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    envs: u32,
     /// A name for the learner's logs.
     #[arg(long, default_value = "actor")]
     name: String,
@@ -137,7 +137,7 @@ fn run_session(
         .block_on(learner.register(authed(
             pb::RegisterRequest {
                 actor_name: args.name.clone(),
-                envs: args.envs as u32,
+                envs: args.envs,
             },
             token,
         )))?
@@ -155,12 +155,14 @@ fn run_session(
             client: AdvisorClient::connect_lazy(addr)?.with_retry(
                 selftransfer_advisor::client::RetryPolicy {
                     attempts: 2,
+                    deadline: ADVICE_DEADLINE,
                     ..Default::default()
                 },
             ),
             runtime,
             metrics,
             unavailable_logged: Cell::new(false),
+            pause: Cell::new(None),
         }),
         None => None,
     };
@@ -185,7 +187,7 @@ fn run_session(
         })
     };
 
-    let rollouts: Vec<Rollout> = (0..args.envs.max(1))
+    let rollouts: Vec<Rollout> = (0..args.envs)
         .map(|i| {
             selftransfer_envs::make(&env_name)
                 .map(|env| Rollout::new(env, reg.seed.wrapping_add(i as u64 * 7919), 0))
@@ -317,12 +319,27 @@ impl LearnerLink for RemoteLearner<'_> {
 
 /// The advisor service as the acting loop's advisor. The query's seed travels with it, so the
 /// service answers exactly as the in-process advisor would.
+/// How long the actor waits for one batch's acknowledgement before it sends it again (a hung
+/// learner; the retry carries the same sequence, so nothing is inserted twice).
+const LEARNER_DEADLINE: Duration = Duration::from_secs(60);
+
+/// How long one advised step waits for the advisor before the actor acts alone.
+const ADVICE_DEADLINE: Duration = Duration::from_secs(1);
+
+/// After a failed call the advisor is left alone for a pause that doubles from the first to the
+/// longest, so that a hung advisor costs one deadline per pause, not one per step, and a
+/// returning one is used again within the longest pause.
+const FIRST_PAUSE: Duration = Duration::from_millis(250);
+const LONGEST_PAUSE: Duration = Duration::from_secs(2);
+
 struct RemoteAdvisor<'a> {
     client: AdvisorClient,
     runtime: &'a tokio::runtime::Runtime,
     metrics: &'a ActorMetrics,
     /// One warning per outage, not one per step.
     unavailable_logged: Cell<bool>,
+    /// While the advisor is paused after a failure: until when, and the pause's length.
+    pause: Cell<Option<(std::time::Instant, Duration)>>,
 }
 
 impl Advise for RemoteAdvisor<'_> {
@@ -343,6 +360,11 @@ impl Advise for RemoteAdvisor<'_> {
             request_id: 0,
         };
         let asked = std::time::Instant::now();
+        if let Some((until, _)) = self.pause.get()
+            && asked < until
+        {
+            anyhow::bail!("the advisor is paused after a failure");
+        }
         let answer = self.runtime.block_on(self.client.intersect(request));
         self.metrics
             .advisor_latency_seconds
@@ -353,10 +375,17 @@ impl Advise for RemoteAdvisor<'_> {
                 if !self.unavailable_logged.replace(true) {
                     tracing::warn!("advisor unavailable, acting with the own policy: {e}");
                 }
+                let pause = self
+                    .pause
+                    .get()
+                    .map_or(FIRST_PAUSE, |(_, p)| (p * 2).min(LONGEST_PAUSE));
+                self.pause
+                    .set(Some((std::time::Instant::now() + pause, pause)));
                 return Err(e.into());
             }
         };
         self.unavailable_logged.set(false);
+        self.pause.set(None);
         if reply.actions.len() != actions.len() || reply.sources.len() != advice.len() {
             tracing::warn!("the advisor's reply has the wrong size; acting alone");
             anyhow::bail!("the advisor's reply has the wrong size");
@@ -393,7 +422,9 @@ fn send(
     batch.b.sequence = batch.sequence;
     let mut backoff = Duration::from_millis(50);
     for attempt in 1..=8 {
-        match runtime.block_on(learner.send_transitions(authed(batch.b.clone(), token))) {
+        let call = learner.send_transitions(authed(batch.b.clone(), token));
+        let answer = runtime.block_on(tokio::time::timeout(LEARNER_DEADLINE, call));
+        match answer.unwrap_or_else(|_| Err(Status::deadline_exceeded("no acknowledgement"))) {
             Ok(ack) => {
                 let ack = ack.into_inner();
                 batch.sequence += 1;

@@ -90,9 +90,17 @@ pub struct LearnerArgs {
 /// The most states one `DistillBatches` call may ask for.
 const MAX_DISTILL_STATES: u64 = 65_536;
 
+/// Environments one actor may register with (its batches' `env_index` is below its count).
+const MAX_ACTOR_ENVS: u32 = 4_096;
+
+/// Recent batch sequences remembered per actor, so that a retried batch is recognised as a
+/// duplicate while one never seen is never called one.
+const SEEN_SEQUENCES: usize = 64;
+
 enum Command {
     Register {
         name: String,
+        envs: u32,
         reply: oneshot::Sender<pb::RegisterResponse>,
     },
     Batch {
@@ -144,7 +152,10 @@ impl StagedEpisode {
 }
 
 struct ActorState {
-    last_sequence: Option<u64>,
+    /// The environments the actor registered with (`env_index` is below it).
+    envs: u32,
+    /// The newest sequences received, oldest first (at most `SEEN_SEQUENCES`).
+    seen: VecDeque<u64>,
     last_seen: Instant,
     /// Unfinished episodes, by the actor's env index.
     episodes: HashMap<u32, StagedEpisode>,
@@ -233,7 +244,7 @@ impl Core {
         u64::from(self.trainer.learner.counters.generation)
     }
 
-    fn register(&mut self, name: String) -> pb::RegisterResponse {
+    fn register(&mut self, name: String, envs: u32) -> pb::RegisterResponse {
         self.registrations += 1;
         let run_id = format!(
             "{name}-{}-{:08x}",
@@ -253,7 +264,8 @@ impl Core {
         self.actors.insert(
             run_id.clone(),
             ActorState {
-                last_sequence: None,
+                envs,
+                seen: VecDeque::with_capacity(SEEN_SEQUENCES),
                 last_seen: Instant::now(),
                 episodes: HashMap::new(),
             },
@@ -295,44 +307,58 @@ impl Core {
         }
     }
 
-    fn batch(&mut self, b: pb::TransitionBatch) -> Result<pb::TransitionAck> {
-        let (obs_dim, act_dim) = (self.trainer.spec.obs_dim(), self.trainer.spec.act_dim());
+    /// Checks a batch against the actor's registration and the environment, then stages its
+    /// transitions (inserting the episodes it finishes). A refused batch inserts nothing.
+    fn batch(&mut self, b: pb::TransitionBatch) -> Result<pb::TransitionAck, Status> {
+        let spec = &self.trainer.spec;
+        let (obs_dim, act_dim) = (spec.obs_dim(), spec.act_dim());
+        let max_episode = spec.max_episode_steps as usize;
         let actor = self.actors.get_mut(&b.run_id).ok_or_else(|| {
-            anyhow::anyhow!(
+            Status::not_found(format!(
                 "unknown run id {:?} (the learner restarted or timed the actor out): register again",
                 b.run_id
-            )
+            ))
         })?;
         actor.last_seen = Instant::now();
-        if actor.last_sequence.is_some_and(|last| b.sequence <= last) {
+        if actor.seen.contains(&b.sequence) {
             self.duplicates += 1;
             return Ok(self.ack(b.sequence, true));
         }
+        if let Some(&newest) = actor.seen.back()
+            && b.sequence < newest
+        {
+            return Err(Status::failed_precondition(format!(
+                "sequence {} arrives after sequence {newest}: batches must come in order; it was not inserted",
+                b.sequence
+            )));
+        }
+        validate_batch(&b, obs_dim, act_dim, actor.envs)?;
+        // No episode may outgrow the environment's time limit (a peer that never ends one
+        // would otherwise grow the staging area without bound).
+        let mut grown: HashMap<u32, usize> = HashMap::new();
+        for (&env, &end) in b.env_index.iter().zip(&b.episode_end) {
+            let staged = actor.episodes.get(&env).map_or(0, StagedEpisode::len);
+            let len = grown.entry(env).or_insert(staged);
+            *len += 1;
+            if *len > max_episode {
+                return Err(Status::invalid_argument(format!(
+                    "env {env}'s episode runs past {max_episode} steps, the environment's time limit, without an end"
+                )));
+            }
+            if end {
+                *len = 0;
+            }
+        }
+        if actor.seen.len() == SEEN_SEQUENCES {
+            actor.seen.pop_front();
+        }
+        actor.seen.push_back(b.sequence);
         let n = b.rewards.len();
-        anyhow::ensure!(
-            b.obs.len() == n * obs_dim
-                && b.next_obs.len() == n * obs_dim
-                && b.actions.len() == n * act_dim
-                && b.terminated.len() == n
-                && b.env_index.len() == n
-                && b.episode_end.len() == n
-                && b.advised.len() == n,
-            "a batch of {n} transitions needs obs and next_obs of {n} x {obs_dim}, actions of {n} x {act_dim} and {n} of each flag"
-        );
-        anyhow::ensure!(
-            b.obs
-                .iter()
-                .chain(&b.next_obs)
-                .chain(&b.actions)
-                .chain(&b.rewards)
-                .all(|v| v.is_finite()),
-            "the batch holds NaN or infinite values"
-        );
-        actor.last_sequence = Some(b.sequence);
         let lag = self.policy_version.saturating_sub(b.policy_version) as f64;
         self.lag_sum += lag * n as f64;
         self.lag_count += n as u64;
-        self.fallback_steps += b.fallback_steps;
+        // At most the batch's steps (checked above), so the sum cannot wrap in any real run.
+        self.fallback_steps = self.fallback_steps.saturating_add(b.fallback_steps);
         let mut finished = Vec::new();
         for i in 0..n {
             let episode = actor.episodes.entry(b.env_index[i]).or_default();
@@ -351,7 +377,10 @@ impl Core {
             }
         }
         for episode in finished {
-            self.insert_episode(episode)?;
+            self.insert_episode(episode).map_err(|e| {
+                tracing::error!("inserting an episode failed: {e:#}");
+                Status::internal(format!("the learner failed to take the episode: {e}"))
+            })?;
         }
         Ok(self.ack(b.sequence, false))
     }
@@ -558,20 +587,14 @@ impl Core {
             };
             self.reap();
             match command {
-                Some(Command::Register { name, reply }) => {
-                    let _ = reply.send(self.register(name));
+                Some(Command::Register { name, envs, reply }) => {
+                    let _ = reply.send(self.register(name, envs));
                 }
                 Some(Command::Batch { batch, reply }) => {
                     let result = if self.trainer.done() {
                         Ok(self.ack(batch.sequence, false))
                     } else {
-                        self.batch(*batch).map_err(|e| {
-                            if e.to_string().starts_with("unknown run id") {
-                                Status::not_found(e.to_string())
-                            } else {
-                                Status::invalid_argument(e.to_string())
-                            }
-                        })
+                        self.batch(*batch)
                     };
                     let _ = reply.send(result);
                 }
@@ -594,6 +617,61 @@ impl Core {
         }
         Ok(())
     }
+}
+
+/// The checks of one `TransitionBatch` that need no state beyond the actor's registration:
+/// shapes, finite values, squashed actions, flags and counts.
+fn validate_batch(
+    b: &pb::TransitionBatch,
+    obs_dim: usize,
+    act_dim: usize,
+    envs: u32,
+) -> Result<(), Status> {
+    let n = b.rewards.len();
+    let bad = |msg: String| Err(Status::invalid_argument(msg));
+    if b.obs.len() != n * obs_dim
+        || b.next_obs.len() != n * obs_dim
+        || b.actions.len() != n * act_dim
+        || b.terminated.len() != n
+        || b.env_index.len() != n
+        || b.episode_end.len() != n
+        || b.advised.len() != n
+    {
+        return bad(format!(
+            "a batch of {n} transitions needs obs and next_obs of {n} x {obs_dim}, actions of {n} x {act_dim} and {n} of each flag"
+        ));
+    }
+    if !b
+        .obs
+        .iter()
+        .chain(&b.next_obs)
+        .chain(&b.rewards)
+        .all(|v| v.is_finite())
+    {
+        return bad("the batch holds NaN or infinite values".into());
+    }
+    if let Some(a) = b.actions.iter().find(|a| !(-1.0..=1.0).contains(*a)) {
+        return bad(format!(
+            "action value {a} is outside [-1, 1]: actions are sent squashed, before scaling to the environment's bounds"
+        ));
+    }
+    if let Some(i) = (0..n).find(|&i| b.terminated[i] && !b.episode_end[i]) {
+        return bad(format!(
+            "transition {i} is terminated but does not end its episode"
+        ));
+    }
+    if let Some(&e) = b.env_index.iter().find(|&&e| e >= envs) {
+        return bad(format!(
+            "env_index {e} is not one of this actor's {envs} environments"
+        ));
+    }
+    if b.fallback_steps > n as u64 {
+        return bad(format!(
+            "fallback_steps {} exceeds the batch's {n} transitions",
+            b.fallback_steps
+        ));
+    }
+    Ok(())
 }
 
 /// Cuts a `DistillBatches` answer into its K teacher batches, checking every shape and value.
@@ -722,7 +800,13 @@ impl pb::learner_service_server::LearnerService for LearnerServer {
                 .take(40)
                 .collect()
         };
-        self.ask(|reply| Command::Register { name, reply })
+        let envs = r.envs;
+        if !(1..=MAX_ACTOR_ENVS).contains(&envs) {
+            return Err(Status::invalid_argument(format!(
+                "envs is {envs}: an actor registers with 1 to {MAX_ACTOR_ENVS} environments"
+            )));
+        }
+        self.ask(|reply| Command::Register { name, envs, reply })
             .await
             .map(Response::new)
     }

@@ -45,6 +45,23 @@ pub fn list(root: &Path) -> Vec<PathBuf> {
     dirs
 }
 
+/// Removes the partial checkpoints (`step-N.tmp*`) that a process killed while writing left
+/// behind. They are never read (`list` skips them); one run folder has one writer.
+fn remove_partial(root: &Path) {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return;
+    };
+    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+        let partial = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.starts_with("step-") && n.contains(".tmp"));
+        if partial && let Err(e) = std::fs::remove_dir_all(&path) {
+            tracing::warn!(path = %path.display(), "cannot remove a partial checkpoint: {e}");
+        }
+    }
+}
+
 /// The newest checkpoint under `root`.
 pub fn latest(root: &Path) -> Option<PathBuf> {
     list(root).pop()
@@ -59,6 +76,7 @@ pub fn save(
     keep: usize,
 ) -> Result<PathBuf> {
     std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
+    remove_partial(root);
     let final_dir = root.join(step_dir_name(learner.counters.env_steps));
     let tmp = tempfile::Builder::new()
         .prefix(&format!(

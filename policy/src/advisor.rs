@@ -164,24 +164,54 @@ impl AdvisorPolicy {
         }
     }
 
-    /// Writes the advisor's `(mean, log_std)` for a row-major batch of observations.
+    /// Writes the advisor's `(mean, log_std)` for a row-major batch of observations; panics
+    /// where [`AdvisorPolicy::try_gaussian_params`] fails.
     pub fn gaussian_params(&self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
+        if let Err(e) = self.try_gaussian_params(obs, mean, log_std) {
+            panic!("the advisor's forward pass failed: {e}");
+        }
+    }
+
+    /// Writes the advisor's `(mean, log_std)` for a row-major batch of observations. A
+    /// TorchScript module that raises, or returns other shapes than `[B, act_dim]`, is an
+    /// error. The values are not checked for finiteness.
+    pub fn try_gaussian_params(
+        &self,
+        obs: &[f32],
+        mean: &mut [f32],
+        log_std: &mut [f32],
+    ) -> Result<(), String> {
         match self {
-            Self::Native(a) => a.gaussian_params(obs, mean, log_std),
+            Self::Native(a) => {
+                a.gaussian_params(obs, mean, log_std);
+                Ok(())
+            }
             Self::TorchScript {
                 module,
                 obs_dim,
+                act_dim,
                 device,
-                ..
             } => {
                 let batch = (obs.len() / obs_dim) as i64;
                 let x = Tensor::from_slice(obs)
                     .view([batch, *obs_dim as i64])
                     .to_device(*device);
-                let (m, l) =
-                    tch::no_grad(|| torchscript_forward(module, &x)).expect("checked at load");
+                let (m, l) = tch::no_grad(|| torchscript_forward(module, &x))?;
+                let expected = [batch, *act_dim as i64];
+                if m.size() != expected || l.size() != expected {
+                    return Err(format!(
+                        "forward returned mean {:?} and log_std {:?} for {batch} observations; \
+                         expected {expected:?}",
+                        m.size(),
+                        l.size()
+                    ));
+                }
+                let l = l
+                    .f_clamp(crate::LOG_STD_MIN, crate::LOG_STD_MAX)
+                    .map_err(|e| format!("clamping log_std failed: {e}"))?;
                 copy_to_slice(&m, mean);
-                copy_to_slice(&l.clamp(crate::LOG_STD_MIN, crate::LOG_STD_MAX), log_std);
+                copy_to_slice(&l, log_std);
+                Ok(())
             }
         }
     }

@@ -40,6 +40,8 @@ pub enum SnapshotError {
     UnsupportedVersion { path: PathBuf, found: u32 },
     #[error("{path}: corrupt: {reason}")]
     Corrupt { path: PathBuf, reason: String },
+    #[error("{path}: invalid actor metadata: {reason}")]
+    Invalid { path: PathBuf, reason: String },
     #[error("{path}: weights do not fit: {source}")]
     Torch {
         path: PathBuf,
@@ -161,6 +163,69 @@ pub struct SnapshotMeta {
 
 const ACTOR_KIND: &str = "gaussian-actor";
 
+/// Largest observation, action or hidden-layer width a snapshot may declare.
+pub const MAX_WIDTH: usize = 1 << 16;
+/// Most hidden layers a snapshot may declare.
+pub const MAX_HIDDEN_LAYERS: usize = 64;
+
+/// Checks an actor's shape from a snapshot's metadata before anything is allocated: every
+/// width in `1..=MAX_WIDTH`, at most `MAX_HIDDEN_LAYERS` hidden layers, finite action bounds
+/// (`low < high`, one pair per action dimension), and no more f32 parameters than
+/// `payload_len` bytes can hold.
+pub fn check_actor_shape(config: &ActorConfig, payload_len: usize) -> Result<(), String> {
+    let width = |name: &str, w: usize| {
+        if (1..=MAX_WIDTH).contains(&w) {
+            Ok(())
+        } else {
+            Err(format!("{name} is {w}; it must be in 1..={MAX_WIDTH}"))
+        }
+    };
+    width("obs_dim", config.obs_dim)?;
+    width("act_dim", config.act_dim)?;
+    if config.hidden.len() > MAX_HIDDEN_LAYERS {
+        return Err(format!(
+            "{} hidden layers; at most {MAX_HIDDEN_LAYERS} are allowed",
+            config.hidden.len()
+        ));
+    }
+    for (i, &h) in config.hidden.iter().enumerate() {
+        width(&format!("hidden layer {i}'s width"), h)?;
+    }
+    let scale = &config.action_scale;
+    if scale.low.len() != config.act_dim || scale.high.len() != config.act_dim {
+        return Err(format!(
+            "action_scale has {} low and {} high bounds for act_dim {}",
+            scale.low.len(),
+            scale.high.len(),
+            config.act_dim
+        ));
+    }
+    if let Some(i) = (0..config.act_dim).find(|&i| {
+        let (l, h) = (scale.low[i], scale.high[i]);
+        !(l.is_finite() && h.is_finite() && l < h)
+    }) {
+        return Err(format!(
+            "action_scale bound {i} is [{}, {}]; bounds must be finite with low < high",
+            scale.low[i], scale.high[i]
+        ));
+    }
+    // The widths are bounded, so this cannot overflow (at most 65 layers of 2^16 x 2^17).
+    let mut params: u64 = 0;
+    let mut fan_in = config.obs_dim as u64;
+    for fan_out in config.hidden.iter().copied().chain([2 * config.act_dim]) {
+        params += fan_in * fan_out as u64 + fan_out as u64;
+        fan_in = fan_out as u64;
+    }
+    if params * 4 > payload_len as u64 {
+        return Err(format!(
+            "the metadata describes {params} parameters ({} bytes of f32); the payload holds \
+             {payload_len} bytes",
+            params * 4
+        ));
+    }
+    Ok(())
+}
+
 impl GaussianActor {
     /// Writes the weights and `meta` to `path` atomically.
     pub fn save_snapshot(
@@ -231,6 +296,10 @@ impl GaussianActor {
                 path: path.to_owned(),
                 reason: format!("bad actor metadata: {e}"),
             })?;
+        check_actor_shape(&meta.actor, weights.len()).map_err(|reason| SnapshotError::Invalid {
+            path: path.to_owned(),
+            reason,
+        })?;
         let mut actor = GaussianActor::new(meta.actor.clone(), device);
         actor
             .vs
@@ -326,11 +395,25 @@ mod tests {
             policy_version: 0,
             note: String::new(),
         };
+        // More parameters than the payload holds: refused before any network is built.
         meta.actor.obs_dim = 9;
         write_bundle(
             &path,
             ACTOR_KIND,
-            serde_json::to_value(meta).unwrap(),
+            serde_json::to_value(&meta).unwrap(),
+            &weights,
+        )
+        .unwrap();
+        let err = GaussianActor::load_snapshot(&path, Device::Cpu)
+            .err()
+            .unwrap();
+        assert!(matches!(err, SnapshotError::Invalid { .. }), "{err}");
+        // Fewer: the weights do not fit the network.
+        meta.actor.obs_dim = 2;
+        write_bundle(
+            &path,
+            ACTOR_KIND,
+            serde_json::to_value(&meta).unwrap(),
             &weights,
         )
         .unwrap();
@@ -338,5 +421,64 @@ mod tests {
             .err()
             .unwrap();
         assert!(matches!(err, SnapshotError::Torch { .. }), "{err}");
+    }
+
+    fn changed(
+        config: &ActorConfig,
+        payload_len: usize,
+        change: fn(&mut ActorConfig),
+    ) -> Result<(), String> {
+        let mut config = config.clone();
+        change(&mut config);
+        check_actor_shape(&config, payload_len)
+    }
+
+    #[test]
+    fn impossible_shapes_are_refused_before_allocating() {
+        let a = actor(4);
+        let mut weights = Vec::new();
+        a.vs.save_to_stream(&mut weights).unwrap();
+        assert_eq!(check_actor_shape(&a.config, weights.len()), Ok(()));
+
+        let (config, len) = (&a.config, weights.len());
+        let hidden: [fn(&mut ActorConfig); 4] = [
+            |c| c.hidden = vec![1 << 40],
+            |c| c.hidden = vec![1 << 62, 1 << 62],
+            |c| c.hidden = vec![0, 0],
+            |c| c.hidden = vec![8; 65],
+        ];
+        for change in hidden {
+            let err = changed(config, len, change).unwrap_err();
+            assert!(err.contains("hidden"), "{err}");
+        }
+        let err = changed(config, len, |c| c.hidden = vec![4096, 4096]).unwrap_err();
+        assert!(err.contains("payload holds"), "{err}");
+        assert!(changed(config, len, |c| c.obs_dim = 0).is_err());
+        assert!(changed(config, len, |c| c.act_dim = 1 << 20).is_err());
+        let err = changed(config, len, |c| {
+            c.act_dim = 3;
+            c.action_scale = ActionScale {
+                low: vec![-1.0],
+                high: vec![1.0],
+            };
+        })
+        .unwrap_err();
+        assert!(err.contains("action_scale"), "{err}");
+        let err = changed(config, len, |c| c.action_scale.high[1] = f32::NAN).unwrap_err();
+        assert!(err.contains("bound 1"), "{err}");
+
+        // Through the loader: one short line, no libtorch error.
+        let mut meta = SnapshotMeta {
+            actor: a.config.clone(),
+            policy_version: 0,
+            note: String::new(),
+        };
+        meta.actor.hidden = vec![1 << 62, 1 << 62];
+        let bytes = bundle_bytes(ACTOR_KIND, serde_json::to_value(meta).unwrap(), &weights);
+        let err = GaussianActor::load_snapshot_bytes(&bytes, Device::Cpu)
+            .err()
+            .unwrap();
+        assert!(matches!(err, SnapshotError::Invalid { .. }), "{err}");
+        assert_eq!(err.to_string().lines().count(), 1, "{err}");
     }
 }

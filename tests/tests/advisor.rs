@@ -686,3 +686,164 @@ fn bench_advisor_measures_closed_and_open_loop() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a positive request rate"));
 }
+
+/// A snapshot's bytes with its metadata changed by `edit` (payload and checksum kept), as a
+/// hostile or broken writer would send them.
+fn with_meta(snapshot: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    const MAGIC: &[u8] = b"SELFTRANSFER-BUNDLE\n";
+    let rest = snapshot.strip_prefix(MAGIC).expect("a bundle");
+    let len = u32::from_le_bytes(rest[..4].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&rest[4..4 + len]).unwrap();
+    edit(&mut header["meta"]["actor"]);
+    let header = serde_json::to_vec(&header).unwrap();
+    [
+        MAGIC,
+        &(header.len() as u32).to_le_bytes(),
+        &header,
+        &rest[4 + len..],
+    ]
+    .concat()
+}
+
+fn is_one_short_line(message: &str) -> bool {
+    !message.contains('\n') && message.len() < 300 && !message.contains("frame #")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_input_gets_a_clear_error_and_never_a_nan() {
+    let dir = tempfile::tempdir().unwrap();
+    let snapshot = trained_snapshot(dir.path());
+    let path = dir.path().join("advisor.st");
+    std::fs::write(&path, &snapshot).unwrap();
+    let service = start_advisor(dir.path(), &["--snapshot", path.to_str().unwrap()]);
+    let mut c = client(&service).await;
+
+    // Snapshots whose sizes are absurd are refused before anything is allocated.
+    type MetaEdit = Box<dyn Fn(&mut serde_json::Value)>;
+    let hostile: [(&str, MetaEdit); 5] = [
+        (
+            "hidden [2^40]",
+            Box::new(|a| a["hidden"] = serde_json::json!([1u64 << 40])),
+        ),
+        (
+            "hidden [2^62, 2^62]",
+            Box::new(|a| a["hidden"] = serde_json::json!([1u64 << 62, 1u64 << 62])),
+        ),
+        (
+            "hidden [0, 0]",
+            Box::new(|a| a["hidden"] = serde_json::json!([0, 0])),
+        ),
+        (
+            "hidden [4096, 4096] (more weights than the payload holds)",
+            Box::new(|a| a["hidden"] = serde_json::json!([4096, 4096])),
+        ),
+        (
+            "three action bounds for one action dimension",
+            Box::new(|a| {
+                a["action_scale"]["low"] = serde_json::json!([-2.0, -2.0, -2.0]);
+                a["action_scale"]["high"] = serde_json::json!([2.0, 2.0, 2.0]);
+            }),
+        ),
+    ];
+    for (i, (what, edit)) in hostile.into_iter().enumerate() {
+        let bytes = with_meta(&snapshot, edit);
+        let request = pb::LoadAdvisorRequest {
+            advisor: Some(pb::load_advisor_request::Advisor::Snapshot(bytes)),
+            version: 10 + i as u64,
+        };
+        let e = c
+            .load_advisor(with_token(request, TOKEN))
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "{what}: {e:?}");
+        assert!(is_one_short_line(e.message()), "{what}: {}", e.message());
+    }
+
+    // Finite but huge observations: the advisor's Gaussian overflows. Each such request gets
+    // INVALID_ARGUMENT, never an OK holding NaN; good requests sent at the same time (and so
+    // batched with them) are answered.
+    let huge = |method: pb::IntersectionMethod| {
+        let mut q = query(2, method, Some(3));
+        q.observations = vec![3e38, -3e38, 3e38, 1e38, 3e38, -3e38];
+        q
+    };
+    let mut refused = 0;
+    let mut tasks = Vec::new();
+    for method in [
+        pb::IntersectionMethod::Sampled,
+        pb::IntersectionMethod::GaussianProduct,
+        pb::IntersectionMethod::Ppr,
+        pb::IntersectionMethod::Min,
+    ] {
+        for _ in 0..5 {
+            let (mut bad, mut good) = (c.clone(), c.clone());
+            tasks.push(tokio::spawn(async move {
+                let (bad, good) = tokio::join!(
+                    bad.intersect(huge(method)),
+                    good.intersect(query(2, method, Some(4)))
+                );
+                (bad.map(|r| r.into_inner()), good.unwrap().into_inner())
+            }));
+        }
+    }
+    for task in tasks {
+        let (bad, good) = task.await.unwrap();
+        assert!(good.actions.iter().all(|a| a.is_finite() && a.abs() <= 1.0));
+        match bad {
+            Ok(r) => assert!(r.actions.iter().all(|a| a.is_finite()), "{r:?}"),
+            Err(e) => {
+                assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+                assert!(e.message().contains("not finite"), "{}", e.message());
+                refused += 1;
+            }
+        }
+    }
+    assert!(refused > 0, "no huge observation overflowed the advisor");
+    let act = c
+        .act(pb::ActRequest {
+            observations: vec![3e38, -3e38, 3e38],
+            deterministic: false,
+            seed: Some(1),
+        })
+        .await;
+    match act {
+        Ok(r) => {
+            let r = r.into_inner();
+            assert!(
+                r.actions
+                    .iter()
+                    .chain(&r.mean)
+                    .chain(&r.log_std)
+                    .all(|v| v.is_finite())
+            );
+        }
+        Err(e) => assert_eq!(e.code(), Code::InvalidArgument, "{e:?}"),
+    }
+    let sample = c
+        .sample_actions(pb::SampleActionsRequest {
+            observation: vec![3e38, -3e38, 3e38],
+            count: Some(8),
+            seed: Some(1),
+        })
+        .await;
+    match sample {
+        Ok(r) => assert!(r.into_inner().actions.iter().all(|v| v.is_finite())),
+        Err(e) => assert_eq!(e.code(), Code::InvalidArgument, "{e:?}"),
+    }
+
+    // One request's work is capped: 4,096 states at N = 65,536 is refused at once.
+    let mut q = query(4096, pb::IntersectionMethod::Sampled, Some(1));
+    q.candidates = Some(65_536);
+    let e = c.intersect(q).await.unwrap_err();
+    assert_eq!(e.code(), Code::OutOfRange, "{e:?}");
+    assert!(e.message().contains("16777216"), "{}", e.message());
+
+    // And the service still answers as before.
+    let r = c
+        .intersect(query(3, pb::IntersectionMethod::Sampled, Some(2)))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.actions.len(), 3);
+    assert!(r.actions.iter().all(|a| a.is_finite() && a.abs() <= 1.0));
+}

@@ -10,9 +10,13 @@ use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
 
 fn with_token<T>(message: T, token: &str) -> tonic::Request<T> {
+    with_header(message, &format!("Bearer {token}"))
+}
+
+fn with_header<T>(message: T, authorization: &str) -> tonic::Request<T> {
     let mut r = tonic::Request::new(message);
     r.metadata_mut()
-        .insert("authorization", format!("Bearer {token}").parse().unwrap());
+        .insert("authorization", authorization.parse().unwrap());
     r
 }
 
@@ -72,6 +76,24 @@ async fn state_changing_learner_calls_need_the_actor_token() {
         .unwrap()
         .into_inner();
     assert!(!reg.run_id.is_empty());
+    // The scheme is case-insensitive (RFC 7235); the token is not.
+    for header in [
+        "bearer actor-secret",
+        "BEARER actor-secret",
+        "Bearer  actor-secret",
+    ] {
+        client
+            .register(with_header(register(), header))
+            .await
+            .unwrap_or_else(|e| panic!("{header:?}: {e:?}"));
+    }
+    for header in ["Bearer ACTOR-SECRET", "Basic actor-secret", "actor-secret"] {
+        let e = client
+            .register(with_header(register(), header))
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::Unauthenticated, "{header:?}");
+    }
 
     // An actor with a wrong token stops at once with a clear error.
     let wrong = dir.path().join("wrong.token");

@@ -119,6 +119,17 @@ async fn wait_for(
     selftransfer_e2e::wait_for_status(port, what, Duration::from_secs(120), done).await
 }
 
+/// Sends `kill -SIG` to a service.
+fn signal(service: &Service, sig: &str) {
+    let pid = service.child.id().to_string();
+    let ok = std::process::Command::new("kill")
+        .args([&format!("-{sig}"), &pid])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill -{sig} {pid}");
+}
+
 async fn advisor_version(port: u16) -> Option<u64> {
     let mut c = AdvisorServiceClient::connect(format!("http://127.0.0.1:{port}"))
         .await
@@ -247,7 +258,7 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         s.fallback_steps > before
     })
     .await;
-    let _advisor_again = advisor(advisor_port, &token);
+    let advisor_again = advisor(advisor_port, &token);
     let start = Instant::now();
     while advisor_version(advisor_port).await != Some(1) {
         assert!(
@@ -256,6 +267,38 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+
+    // The advisor hangs (SIGSTOP: its connections stay open, nothing answers, as after a host
+    // crash or a partition): the actors act alone on the advisor's deadline and count it, and
+    // are advised again soon after it resumes.
+    let advised = |metrics: &str| -> u64 {
+        let text = selftransfer_e2e::http_get(metrics, "/metrics");
+        text.lines()
+            .find_map(|l| l.strip_prefix("selftransfer_actor_advised_steps_total "))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("{text}")) as u64
+    };
+    wait_for(learner_port, "advice after the advisor's return", |_| {
+        advised(&actor_metrics) > 0
+    })
+    .await;
+    signal(&advisor_again, "STOP");
+    let before = status(learner_port).await.unwrap();
+    let hung = wait_for(learner_port, "steps while the advisor hangs", |s| {
+        s.fallback_steps > before.fallback_steps + 20 && s.env_steps > before.env_steps + 50
+    })
+    .await;
+    signal(&advisor_again, "CONT");
+    let resumed_at = (Instant::now(), advised(&actor_metrics));
+    wait_for(learner_port, "advice after the advisor resumed", |_| {
+        advised(&actor_metrics) > resumed_at.1
+    })
+    .await;
+    eprintln!(
+        "advisor hang: {} fallback steps; advised again {:.1} s after SIGCONT",
+        hung.fallback_steps - before.fallback_steps,
+        resumed_at.0.elapsed().as_secs_f64()
+    );
 
     // The learner dies and resumes from its latest checkpoint: counters and the advisor
     // version continue; the actors register again by themselves.
@@ -398,4 +441,101 @@ async fn learner_deduplicates_batches_and_rejects_bad_ones() {
     c.send_transitions(batch(1)).await.unwrap();
     let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
     assert_eq!((s.env_steps, s.episodes), (6, 2));
+
+    // Hostile batches: each refused with INVALID_ARGUMENT and a message that names the fault.
+    let mut cases: Vec<(&str, pb::TransitionBatch, &str)> = Vec::new();
+    let mut b = batch(2);
+    b.actions[1] = 5.0;
+    cases.push(("an unsquashed action", b, "outside [-1, 1]"));
+    let mut b = batch(2);
+    b.actions[0] = -7.0;
+    cases.push(("a negative unsquashed action", b, "outside [-1, 1]"));
+    let mut b = batch(2);
+    b.terminated[0] = true;
+    cases.push((
+        "terminated without an end",
+        b,
+        "terminated but does not end",
+    ));
+    let mut b = batch(2);
+    b.env_index[2] = 4_000_000_000;
+    cases.push((
+        "an env index never registered",
+        b,
+        "not one of this actor's 1",
+    ));
+    let mut b = batch(2);
+    b.fallback_steps = u64::MAX;
+    cases.push(("more fallback steps than steps", b, "exceeds the batch's 3"));
+    // Pendulum's episodes end at 200 steps: 201 without an end is no episode of it.
+    let mut b = batch(2);
+    b.obs = vec![0.1; 3 * 201];
+    b.next_obs = vec![0.1; 3 * 201];
+    b.actions = vec![0.0; 201];
+    b.rewards = vec![-1.0; 201];
+    b.terminated = vec![false; 201];
+    b.env_index = vec![0; 201];
+    b.episode_end = vec![false; 201];
+    b.advised = vec![false; 201];
+    cases.push(("an episode past the time limit", b, "past 200 steps"));
+    for (what, b, says) in cases {
+        let e = c.send_transitions(b).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "{what}: {e:?}");
+        assert!(e.message().contains(says), "{what}: {}", e.message());
+        assert!(
+            !e.message().contains('\n'),
+            "{what}: one line: {}",
+            e.message()
+        );
+    }
+    let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
+    assert_eq!((s.env_steps, s.episodes, s.fallback_steps), (6, 2, 0));
+
+    // Fallback steps add up (at most the batch's steps, so they cannot wrap).
+    let mut b = batch(2);
+    b.fallback_steps = 2;
+    c.send_transitions(b).await.unwrap();
+    let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
+    assert_eq!((s.env_steps, s.fallback_steps), (9, 2));
+
+    // Out of order: sequence 5, then 3 (never seen) is refused, not called a duplicate, and
+    // inserts nothing; 5 again is a duplicate; 6 goes in.
+    assert!(
+        !c.send_transitions(batch(5))
+            .await
+            .unwrap()
+            .into_inner()
+            .duplicate
+    );
+    let e = c.send_transitions(batch(3)).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
+    assert!(e.message().contains("after sequence 5"), "{}", e.message());
+    assert!(
+        c.send_transitions(batch(5))
+            .await
+            .unwrap()
+            .into_inner()
+            .duplicate
+    );
+    assert!(
+        !c.send_transitions(batch(6))
+            .await
+            .unwrap()
+            .into_inner()
+            .duplicate
+    );
+    let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
+    assert_eq!((s.env_steps, s.episodes, s.duplicate_batches), (15, 5, 2));
+
+    // A registration needs 1 to 4096 environments.
+    for envs in [0, 4097] {
+        let e = c
+            .register(pb::RegisterRequest {
+                actor_name: "bad".into(),
+                envs,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "{envs}: {e:?}");
+    }
 }
