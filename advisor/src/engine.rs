@@ -277,7 +277,16 @@ impl Engine {
                             self.apply(swap);
                         }
                         self.metrics.queue_depth.set(jobs.len() as i64);
-                        self.answer(&mut batch);
+                        // Large intersections are answered in pieces, letting the small jobs
+                        // that arrive meanwhile through between the pieces.
+                        let (mut large, mut small): (Vec<Job>, Vec<Job>) =
+                            batch.drain(..).partition(|j| self.is_large(j));
+                        if !small.is_empty() {
+                            self.answer(&mut small);
+                        }
+                        while let Some(job) = large.pop() {
+                            large.extend(self.answer_large(job, &jobs));
+                        }
                     }
                     Err(_) => return,
                 },
@@ -301,6 +310,114 @@ impl Engine {
                 }
                 Err(_) => break,
             }
+        }
+    }
+
+    /// Answers one large intersection job `PIECE_STATES` states at a time; between pieces the
+    /// small jobs waiting in the queue are answered. Returns the large jobs taken from the
+    /// queue meanwhile (answered next). Every piece uses this advisor, so the answer is the
+    /// one the whole job would get.
+    fn answer_large(&mut self, job: Job, jobs: &Receiver<Job>) -> Vec<Job> {
+        let Query::Intersect {
+            learner_mean,
+            learner_log_std,
+            params,
+        } = &job.query
+        else {
+            unreachable!("only intersections are large")
+        };
+        let d = self.advisor.act_dim();
+        let states = self.states_of(&job);
+        self.metrics.batch_states.observe(states as f64);
+        self.metrics.batch_jobs.observe(1.0);
+        let (mut mean, mut log_std) = (vec![0.0; states * d], vec![0.0; states * d]);
+        let forward = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            self.advisor
+                .try_gaussian_params(&job.obs, &mut mean, &mut log_std)
+        }));
+        let failure = match forward {
+            Ok(Ok(())) => [&mean, &log_std]
+                .into_iter()
+                .filter_map(|v| non_finite_row(v, d))
+                .min()
+                .map(|state| {
+                    Answer::failed(
+                        tonic::Code::InvalidArgument,
+                        format!(
+                            "the advisor's output for state {state} is not finite \
+                             (observation outside the range it was trained on?)"
+                        ),
+                    )
+                }),
+            Ok(Err(reason)) => Some(Answer::failed(
+                tonic::Code::Internal,
+                format!(
+                    "the advisor failed on this request: {}",
+                    crate::validate::brief(&reason)
+                ),
+            )),
+            Err(_) => Some(Answer::failed(
+                tonic::Code::Internal,
+                "the advisor failed on this request (see the server log)",
+            )),
+        };
+        if let Some(failure) = failure {
+            let _ = job.reply.send(failure);
+            return Vec::new();
+        }
+        let seed = job.seed.unwrap_or_else(|| self.seeds.next_u64());
+        let version = self.version.load(Ordering::Acquire);
+        let mut actions = vec![0.0; states * d];
+        let mut outcomes = Vec::with_capacity(states);
+        let mut deferred = Vec::new();
+        for first in (0..states).step_by(PIECE_STATES) {
+            let span = first * d..(first + PIECE_STATES).min(states) * d;
+            let piece = self.pool.install(|| {
+                intersect_states(
+                    params,
+                    (&learner_mean[span.clone()], &learner_log_std[span.clone()]),
+                    (&mean[span.clone()], &log_std[span.clone()]),
+                    d,
+                    seed,
+                    first,
+                    &mut actions[span.clone()],
+                    true,
+                )
+            });
+            outcomes.extend(piece);
+            let mut small = Vec::new();
+            while let Ok(waiting) = jobs.try_recv() {
+                if self.is_large(&waiting) {
+                    deferred.push(waiting);
+                } else {
+                    small.push(waiting);
+                }
+            }
+            if !small.is_empty() {
+                self.answer(&mut small);
+            }
+        }
+        let answer = intersect_answer(actions, &outcomes, version);
+        let answer = match answer.non_finite_state(d) {
+            Some(state) => Answer::failed(
+                tonic::Code::InvalidArgument,
+                format!(
+                    "the action for state {state} is not finite (inputs outside the range \
+                     the advisor was trained on?)"
+                ),
+            ),
+            None => answer,
+        };
+        let _ = job.reply.send(answer);
+        deferred
+    }
+
+    fn is_large(&self, job: &Job) -> bool {
+        match &job.query {
+            Query::Intersect { params, .. } => {
+                self.states_of(job).saturating_mul(params.candidates) > LARGE_JOB_CANDIDATES
+            }
+            _ => false,
         }
     }
 
@@ -497,11 +614,66 @@ pub fn probe(advisor: &AdvisorPolicy) -> Result<(), String> {
     }
 }
 
+/// An intersection job with more candidates than this in all (states x N) is answered in
+/// pieces of `PIECE_STATES` states, so that small jobs are not held up behind it: above 64
+/// states at N = 4,096.
+const LARGE_JOB_CANDIDATES: usize = 64 * 4096;
+const PIECE_STATES: usize = 32;
+
 /// Batches with at most this many states are answered on the engine thread itself.
 const INLINE_STATES: usize = 2;
 
 thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// Intersects states `first..first + actions.len() / d` of one job: `learner` and `advisor`
+/// hold the Gaussians of exactly those states; state `first + i` draws from its own stream
+/// `state_rng(seed, first + i)`, so a job answered in pieces answers as it would whole.
+#[allow(clippy::too_many_arguments)]
+fn intersect_states(
+    params: &intersection::Params,
+    learner: (&[f32], &[f32]),
+    advisor: (&[f32], &[f32]),
+    d: usize,
+    seed: u64,
+    first: usize,
+    actions: &mut [f32],
+    parallel: bool,
+) -> Vec<intersection::Outcome> {
+    let one = |(i, out): (usize, &mut [f32])| {
+        let s = i * d..(i + 1) * d;
+        let learner = SquashedGaussian {
+            mean: &learner.0[s.clone()],
+            log_std: &learner.1[s.clone()],
+        };
+        let advisor = SquashedGaussian {
+            mean: &advisor.0[s.clone()],
+            log_std: &advisor.1[s],
+        };
+        let mut rng = state_rng(seed, first + i);
+        SCRATCH.with_borrow_mut(|scratch| {
+            intersection::intersect(params, learner, advisor, &mut rng, scratch, out)
+        })
+    };
+    if parallel {
+        actions.par_chunks_mut(d).enumerate().map(one).collect()
+    } else {
+        actions.chunks_mut(d).enumerate().map(one).collect()
+    }
+}
+
+fn intersect_answer(actions: Vec<f32>, outcomes: &[intersection::Outcome], version: u64) -> Answer {
+    Answer::Intersect {
+        actions,
+        sources: outcomes.iter().map(|o| o.source).collect(),
+        accepted_index: outcomes
+            .iter()
+            .map(|o| o.accepted_index.map_or(-1, |i| i as i32))
+            .collect(),
+        examined: outcomes.iter().map(|o| o.examined).collect(),
+        version,
+    }
 }
 
 fn answer_job(
@@ -521,36 +693,17 @@ fn answer_job(
             params,
         } => {
             let mut actions = vec![0.0; states * d];
-            let one = |(i, out): (usize, &mut [f32])| {
-                let s = i * d..(i + 1) * d;
-                let learner = SquashedGaussian {
-                    mean: &learner_mean[s.clone()],
-                    log_std: &learner_log_std[s.clone()],
-                };
-                let advisor = SquashedGaussian {
-                    mean: &advisor_mean[s.clone()],
-                    log_std: &advisor_log_std[s],
-                };
-                let mut rng = state_rng(seed, i);
-                SCRATCH.with_borrow_mut(|scratch| {
-                    intersection::intersect(params, learner, advisor, &mut rng, scratch, out)
-                })
-            };
-            let outcomes: Vec<intersection::Outcome> = if parallel {
-                actions.par_chunks_mut(d).enumerate().map(one).collect()
-            } else {
-                actions.chunks_mut(d).enumerate().map(one).collect()
-            };
-            Answer::Intersect {
-                actions,
-                sources: outcomes.iter().map(|o| o.source).collect(),
-                accepted_index: outcomes
-                    .iter()
-                    .map(|o| o.accepted_index.map_or(-1, |i| i as i32))
-                    .collect(),
-                examined: outcomes.iter().map(|o| o.examined).collect(),
-                version,
-            }
+            let outcomes = intersect_states(
+                params,
+                (learner_mean, learner_log_std),
+                advisor,
+                d,
+                seed,
+                0,
+                &mut actions,
+                parallel,
+            );
+            intersect_answer(actions, &outcomes, version)
         }
         Query::Sample { count } => {
             let mut actions = vec![0.0; count * d];

@@ -847,3 +847,44 @@ async fn hostile_input_gets_a_clear_error_and_never_a_nan() {
     assert_eq!(r.actions.len(), 3);
     assert!(r.actions.iter().all(|a| a.is_finite() && a.abs() <= 1.0));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_small_query_is_not_held_up_behind_a_large_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let service = start_advisor(dir.path(), &[]);
+    let c = client(&service).await;
+    // The largest request the cap allows (4,096 states at N = 4,096) is answered in pieces;
+    // one-state queries sent after it are answered between them, before it.
+    let mut large = query(4096, pb::IntersectionMethod::Sampled, Some(1));
+    large.candidates = Some(4096);
+    let order = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let (mut lc, log) = (c.clone(), order.clone());
+    let big = tokio::spawn(async move {
+        let r = lc.intersect(large).await.unwrap().into_inner();
+        log.lock().unwrap().push("large");
+        r
+    });
+    // The large request is queued first (its 4,096 states take far longer to answer than the
+    // few milliseconds this waits).
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    let mut sc = c.clone();
+    let small = sc
+        .intersect(query(1, pb::IntersectionMethod::Sampled, Some(2)))
+        .await
+        .unwrap()
+        .into_inner();
+    order.lock().unwrap().push("small");
+    let big = big.await.unwrap();
+    assert_eq!(*order.lock().unwrap(), ["small", "large"]);
+    assert_eq!((small.actions.len(), big.actions.len()), (1, 4096));
+    // Answered in pieces, the large request answers as it would whole: its first state's
+    // answer is a one-state query's with the same seed and inputs.
+    let mut first = query(4096, pb::IntersectionMethod::Sampled, Some(1));
+    first.observations.truncate(3);
+    first.learner_mean.truncate(1);
+    first.learner_log_std.truncate(1);
+    first.candidates = Some(4096);
+    let alone = sc.intersect(first).await.unwrap().into_inner();
+    assert_eq!(alone.accepted_index[0], big.accepted_index[0]);
+    assert!((alone.actions[0] - big.actions[0]).abs() < 1e-5);
+}
