@@ -153,8 +153,9 @@ fn run_session(
     let advisor = match &args.advisor {
         Some(addr) => Some(RemoteAdvisor {
             client: AdvisorClient::connect_lazy(addr)?.with_retry(
+                // One attempt: the pause after a failure is the retry.
                 selftransfer_advisor::client::RetryPolicy {
-                    attempts: 2,
+                    attempts: 1,
                     deadline: ADVICE_DEADLINE,
                     ..Default::default()
                 },

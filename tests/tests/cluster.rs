@@ -121,7 +121,11 @@ async fn wait_for(
 
 /// Sends `kill -SIG` to a service.
 fn signal(service: &Service, sig: &str) {
-    let pid = service.child.id().to_string();
+    kill(service.child.id(), sig);
+}
+
+fn kill(pid: u32, sig: &str) {
+    let pid = pid.to_string();
     let ok = std::process::Command::new("kill")
         .args([&format!("-{sig}"), &pid])
         .status()
@@ -250,6 +254,26 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     })
     .await;
 
+    // An actor hangs (SIGSTOP: its connection stays open, nothing comes): the learner times it
+    // out and drops only its unfinished episode, a replacement registers at once, and the hung
+    // actor, continued, finds its run id gone and registers again.
+    let before = status(learner_port).await.unwrap();
+    kill(a3.0.id(), "STOP");
+    let hung = wait_for(learner_port, "the hung actor's time-out", |s| {
+        s.live_actors == 1
+    })
+    .await;
+    // One env: at most one unfinished (200-step) episode is dropped.
+    assert!(
+        hung.dropped_transitions - before.dropped_transitions < 200,
+        "{before:?} -> {hung:?}"
+    );
+    let mut a4 = actor(learner_port, advisor_port, "1", "a4");
+    wait_for(learner_port, "the replacement", |s| s.live_actors == 2).await;
+    kill(a3.0.id(), "CONT");
+    let back = wait_for(learner_port, "the continued actor", |s| s.live_actors == 3).await;
+    assert!(back.env_steps > hung.env_steps, "{back:?}");
+
     // The advisor goes away: actors act alone and count it; it comes back (empty, version 0)
     // and the learner loads the current advisor into it again.
     advisor_service.kill();
@@ -355,6 +379,7 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     assert!(out.join("learning_curve.png").is_file());
     a1.kill();
     a3.kill();
+    a4.kill();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
