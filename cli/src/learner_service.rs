@@ -183,6 +183,8 @@ struct Core {
     /// When each actor's latest batch arrived at the server (shared with the handlers), so that
     /// an actor whose batch waits in the queue behind a long update is not taken for dead.
     heartbeats: Heartbeats,
+    /// When the stall ticker last ran (see `forgive_stalls`).
+    ticker: Ticker,
 }
 
 /// What the handlers saw of each registered actor: when its latest batch arrived or was
@@ -195,6 +197,44 @@ struct Heartbeat {
 }
 
 type Heartbeats = Arc<std::sync::Mutex<HashMap<String, Heartbeat>>>;
+
+/// When the stall ticker last ran: milliseconds since `.0`.
+type Ticker = Arc<(Instant, std::sync::atomic::AtomicU64)>;
+
+fn ticker_age(ticker: &Ticker) -> Duration {
+    let ran = ticker.1.load(std::sync::atomic::Ordering::Acquire);
+    ticker
+        .0
+        .elapsed()
+        .saturating_sub(Duration::from_millis(ran))
+}
+
+/// A gap in the learner process's own time (it was stopped, frozen or swapped out) is nobody
+/// else's silence: when this 100 ms ticker finds it woke more than a second late, every
+/// actor counts as heard now, so that none is timed out for the time the learner could not
+/// listen.
+async fn forgive_stalls(heartbeats: Heartbeats, ticker: Ticker) {
+    let tick = Duration::from_millis(100);
+    let mut last = Instant::now();
+    loop {
+        tokio::time::sleep(tick).await;
+        let now = Instant::now();
+        if now.duration_since(last) > Duration::from_secs(1) {
+            tracing::warn!(
+                stalled_s = now.duration_since(last).as_secs_f64(),
+                "the learner process stalled; every actor gets a fresh time-out"
+            );
+            if let Ok(mut beats) = heartbeats.lock() {
+                for beat in beats.values_mut() {
+                    beat.last = now;
+                }
+            }
+        }
+        last = now;
+        let ran = now.duration_since(ticker.0).as_millis() as u64;
+        ticker.1.store(ran, std::sync::atomic::Ordering::Release);
+    }
+}
 
 /// Marks one batch of `run_id` as in flight until it is dropped (answered, failed or cancelled).
 struct InFlight {
@@ -521,6 +561,11 @@ impl Core {
     /// Drops the unfinished episodes of actors that went silent: no batch of theirs arrived or
     /// was answered within the timeout, and none is waiting in the queue.
     fn reap(&mut self) {
+        // The ticker is late: the process was stopped or starved, and has not yet given the
+        // actors their fresh time-out.
+        if ticker_age(&self.ticker) > Duration::from_secs(1) {
+            return;
+        }
         let timeout = self.actor_timeout;
         let Ok(mut beats) = self.heartbeats.lock() else {
             return;
@@ -982,6 +1027,8 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         progress: false,
     };
     let heartbeats = Heartbeats::default();
+    let stall_ticker: Ticker = Arc::new((Instant::now(), std::sync::atomic::AtomicU64::new(0)));
+    let core_ticker = stall_ticker.clone();
     let (distill_tx, distill_rx) = mpsc::channel();
     let (fetched_tx, fetched_rx) = tokio::sync::mpsc::channel(2);
     let (weights_tx, weights_rx) = watch::channel((0u64, Vec::new()));
@@ -1027,6 +1074,7 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
                 partner_env_steps: 0,
             }),
             heartbeats: core_heartbeats,
+            ticker: core_ticker,
         };
         core.publish()?;
         if core.advisor_version() > 0 {
@@ -1056,7 +1104,9 @@ pub fn learner(args: LearnerArgs, tls: Option<selftransfer_advisor::tls::ServerT
         .worker_threads(2)
         .enable_all()
         .build()?;
+    let ticker_heartbeats = heartbeats.clone();
     runtime.block_on(async move {
+        tokio::spawn(forgive_stalls(ticker_heartbeats, stall_ticker));
         if let Some(addr) = args.advisor_addr.clone() {
             tokio::spawn(advisor_pusher(addr, token, push_rx));
         }

@@ -274,6 +274,21 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     let back = wait_for(learner_port, "the continued actor", |s| s.live_actors == 3).await;
     assert!(back.env_steps > hung.env_steps, "{back:?}");
 
+    // The learner hangs (SIGSTOP) for twice the actor time-out: continued, it times no actor
+    // out for the time it could not listen, drops nothing, and the actors' batches go on.
+    signal(&learner_service, "STOP");
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    signal(&learner_service, "CONT");
+    let after = wait_for(learner_port, "steps after the learner's hang", |s| {
+        s.env_steps > back.env_steps + 50
+    })
+    .await;
+    assert_eq!(after.live_actors, 3, "{back:?} -> {after:?}");
+    assert_eq!(
+        after.dropped_transitions, back.dropped_transitions,
+        "{after:?}"
+    );
+
     // The advisor goes away: actors act alone and count it; it comes back (empty, version 0)
     // and the learner loads the current advisor into it again.
     advisor_service.kill();
