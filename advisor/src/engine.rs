@@ -133,6 +133,51 @@ fn non_finite_row(values: &[f32], d: usize) -> Option<usize> {
     values.iter().position(|v| !v.is_finite()).map(|i| i / d)
 }
 
+/// The first state whose advisor Gaussian (`mean`, `log_std`, `d` per state) is not finite.
+fn non_finite_gaussian(mean: &[f32], log_std: &[f32], d: usize) -> Option<usize> {
+    [mean, log_std]
+        .into_iter()
+        .filter_map(|v| non_finite_row(v, d))
+        .min()
+}
+
+/// The failure of a job whose advisor Gaussian is not finite at `state`.
+fn non_finite_input(state: usize) -> Answer {
+    Answer::failed(
+        tonic::Code::InvalidArgument,
+        format!(
+            "the advisor's output for state {state} is not finite \
+             (observation outside the range it was trained on?)"
+        ),
+    )
+}
+
+/// `answer`, or the failure naming its first state with a non-finite value.
+fn finite_or_failed(answer: Answer, d: usize) -> Answer {
+    match answer.non_finite_state(d) {
+        Some(state) => Answer::failed(
+            tonic::Code::InvalidArgument,
+            format!(
+                "the action for state {state} is not finite (inputs outside the range \
+                 the advisor was trained on?)"
+            ),
+        ),
+        None => answer,
+    }
+}
+
+/// The INTERNAL answer of jobs whose forward pass failed (`Some(reason)`) or panicked.
+fn advisor_failed(reason: Option<&str>) -> Answer {
+    let message = match reason {
+        Some(reason) => format!(
+            "the advisor failed on this request: {}",
+            crate::validate::brief(reason)
+        ),
+        None => "the advisor failed on this request (see the server log)".to_owned(),
+    };
+    Answer::failed(tonic::Code::Internal, message)
+}
+
 /// A replacement advisor, parsed and checked by the caller.
 pub struct Swap {
     pub advisor: AdvisorPolicy,
@@ -336,30 +381,9 @@ impl Engine {
                 .try_gaussian_params(&job.obs, &mut mean, &mut log_std)
         }));
         let failure = match forward {
-            Ok(Ok(())) => [&mean, &log_std]
-                .into_iter()
-                .filter_map(|v| non_finite_row(v, d))
-                .min()
-                .map(|state| {
-                    Answer::failed(
-                        tonic::Code::InvalidArgument,
-                        format!(
-                            "the advisor's output for state {state} is not finite \
-                             (observation outside the range it was trained on?)"
-                        ),
-                    )
-                }),
-            Ok(Err(reason)) => Some(Answer::failed(
-                tonic::Code::Internal,
-                format!(
-                    "the advisor failed on this request: {}",
-                    crate::validate::brief(&reason)
-                ),
-            )),
-            Err(_) => Some(Answer::failed(
-                tonic::Code::Internal,
-                "the advisor failed on this request (see the server log)",
-            )),
+            Ok(Ok(())) => non_finite_gaussian(&mean, &log_std, d).map(non_finite_input),
+            Ok(Err(reason)) => Some(advisor_failed(Some(&reason))),
+            Err(_) => Some(advisor_failed(None)),
         };
         if let Some(failure) = failure {
             let _ = job.reply.send(failure);
@@ -397,17 +421,7 @@ impl Engine {
                 self.answer(&mut small);
             }
         }
-        let answer = intersect_answer(actions, &outcomes, version);
-        let answer = match answer.non_finite_state(d) {
-            Some(state) => Answer::failed(
-                tonic::Code::InvalidArgument,
-                format!(
-                    "the action for state {state} is not finite (inputs outside the range \
-                     the advisor was trained on?)"
-                ),
-            ),
-            None => answer,
-        };
+        let answer = finite_or_failed(intersect_answer(actions, &outcomes, version), d);
         let _ = job.reply.send(answer);
         deferred
     }
@@ -476,19 +490,13 @@ impl Engine {
         match result {
             Ok(Ok(answers)) => Ok(answers),
             Ok(Err(reason)) => {
-                let reason = crate::validate::brief(&reason);
-                tracing::error!(jobs = batch.len(), %reason, "the advisor's forward pass failed");
-                Err(Answer::failed(
-                    tonic::Code::Internal,
-                    format!("the advisor failed on this request: {reason}"),
-                ))
+                let brief = crate::validate::brief(&reason);
+                tracing::error!(jobs = batch.len(), reason = %brief, "the advisor's forward pass failed");
+                Err(advisor_failed(Some(&reason)))
             }
             Err(_) => {
                 tracing::error!(jobs = batch.len(), "advisor engine panicked on a batch");
-                Err(Answer::failed(
-                    tonic::Code::Internal,
-                    "the advisor failed on this request (see the server log)",
-                ))
+                Err(advisor_failed(None))
             }
         }
     }
@@ -520,30 +528,10 @@ impl Engine {
         let (mean, log_std) = (&self.mean, &self.log_std);
         let answer = |((job, seed), span): ((&Job, u64), std::ops::Range<usize>), parallel| {
             let advisor = (&mean[span.clone()], &log_std[span]);
-            let bad_input = [advisor.0, advisor.1]
-                .into_iter()
-                .filter_map(|v| non_finite_row(v, d))
-                .min();
-            if let Some(state) = bad_input {
-                return Answer::failed(
-                    tonic::Code::InvalidArgument,
-                    format!(
-                        "the advisor's output for state {state} is not finite \
-                         (observation outside the range it was trained on?)"
-                    ),
-                );
+            if let Some(state) = non_finite_gaussian(advisor.0, advisor.1, d) {
+                return non_finite_input(state);
             }
-            let reply = answer_job(job, advisor, d, seed, version, parallel);
-            match reply.non_finite_state(d) {
-                Some(state) => Answer::failed(
-                    tonic::Code::InvalidArgument,
-                    format!(
-                        "the action for state {state} is not finite (inputs outside the range \
-                         the advisor was trained on?)"
-                    ),
-                ),
-                None => reply,
-            }
+            finite_or_failed(answer_job(job, advisor, d, seed, version, parallel), d)
         };
         if states <= INLINE_STATES {
             // Handing one or two states to the pool costs two thread wake-ups, more than the
@@ -601,11 +589,7 @@ pub fn probe(advisor: &AdvisorPolicy) -> Result<(), String> {
         }
         Ok(Ok(())) => {}
     }
-    let bad = [&mean, &log_std]
-        .into_iter()
-        .filter_map(|v| non_finite_row(v, d))
-        .min();
-    match bad {
+    match non_finite_gaussian(&mean, &log_std, d) {
         Some(0) => Err("the advisor's output for a zero observation is not finite".into()),
         Some(_) => {
             Err("the advisor's output for a standard-normal observation is not finite".into())

@@ -390,36 +390,30 @@ mod tests {
         let a = actor(3);
         let mut weights = Vec::new();
         a.vs.save_to_stream(&mut weights).unwrap();
-        let mut meta = SnapshotMeta {
+        let meta = SnapshotMeta {
             actor: a.config.clone(),
             policy_version: 0,
             note: String::new(),
         };
-        // More parameters than the payload holds: refused before any network is built.
-        meta.actor.obs_dim = 9;
-        write_bundle(
-            &path,
-            ACTOR_KIND,
-            serde_json::to_value(&meta).unwrap(),
-            &weights,
-        )
-        .unwrap();
-        let err = GaussianActor::load_snapshot(&path, Device::Cpu)
-            .err()
+        let load_with_obs_dim = |obs_dim: usize| {
+            let mut meta = meta.clone();
+            meta.actor.obs_dim = obs_dim;
+            write_bundle(
+                &path,
+                ACTOR_KIND,
+                serde_json::to_value(&meta).unwrap(),
+                &weights,
+            )
             .unwrap();
+            GaussianActor::load_snapshot(&path, Device::Cpu)
+                .err()
+                .unwrap()
+        };
+        // More parameters than the payload holds: refused before any network is built.
+        let err = load_with_obs_dim(9);
         assert!(matches!(err, SnapshotError::Invalid { .. }), "{err}");
         // Fewer: the weights do not fit the network.
-        meta.actor.obs_dim = 2;
-        write_bundle(
-            &path,
-            ACTOR_KIND,
-            serde_json::to_value(&meta).unwrap(),
-            &weights,
-        )
-        .unwrap();
-        let err = GaussianActor::load_snapshot(&path, Device::Cpu)
-            .err()
-            .unwrap();
+        let err = load_with_obs_dim(2);
         assert!(matches!(err, SnapshotError::Torch { .. }), "{err}");
     }
 

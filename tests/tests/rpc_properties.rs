@@ -289,20 +289,19 @@ fn runner() -> TestRunner {
     })
 }
 
-/// Runs `cases` of `strategy` through `call` on `runtime`, checking each answer of `path`.
+/// Runs `CASES` cases of `strategy` against `path`: `request` turns each into the request's
+/// body and the admin token to send; each answer is checked.
 fn property<S: Strategy>(
     runtime: &tokio::runtime::Runtime,
+    channel: &Channel,
     path: &'static str,
     strategy: S,
-    call: impl Fn(
-        S::Value,
-    ) -> std::pin::Pin<
-        Box<dyn std::future::Future<Output = Result<Vec<u8>, tonic::Status>>>,
-    >,
+    request: impl Fn(S::Value) -> (Vec<u8>, Option<&'static str>),
 ) {
     runner()
         .run(&strategy, |value| {
-            let answer = runtime.block_on(call(value));
+            let (body, token) = request(value);
+            let answer = runtime.block_on(raw_call(channel, path, body, token));
             check(path, &answer)
         })
         .unwrap_or_else(|e| panic!("{path}: {e}"));
@@ -380,37 +379,24 @@ fn every_advisor_rpc_answers_random_input_with_documented_codes() {
         ("/selftransfer.v1.AdvisorService/LoadAdvisor", encode(&load)),
     ];
     for (path, valid_bytes) in paths_and_valid {
-        let ch = channel.clone();
-        property(&runtime, path, body(valid_bytes), move |bytes| {
-            let ch = ch.clone();
-            Box::pin(async move { raw_call(&ch, path, bytes, Some("admin-secret")).await })
+        property(&runtime, &channel, path, body(valid_bytes), |bytes| {
+            (bytes, Some("admin-secret"))
         });
         still_serving();
     }
 
     // Random field values.
-    let ch = channel.clone();
     property(
         &runtime,
+        &channel,
         "/selftransfer.v1.AdvisorService/Intersect",
         intersect_request(),
-        move |q| {
-            let ch = ch.clone();
-            Box::pin(async move {
-                raw_call(
-                    &ch,
-                    "/selftransfer.v1.AdvisorService/Intersect",
-                    encode(&q),
-                    None,
-                )
-                .await
-            })
-        },
+        move |q| (encode(&q), None),
     );
     still_serving();
-    let ch = channel.clone();
     property(
         &runtime,
+        &channel,
         "/selftransfer.v1.AdvisorService/SampleActions",
         (
             floats(6),
@@ -418,45 +404,33 @@ fn every_advisor_rpc_answers_random_input_with_documented_codes() {
             prop::option::of(any::<u64>()),
         ),
         move |(observation, count, seed)| {
-            let ch = ch.clone();
             let m = pb::SampleActionsRequest {
                 observation,
                 count,
                 seed,
             };
-            Box::pin(async move {
-                raw_call(
-                    &ch,
-                    "/selftransfer.v1.AdvisorService/SampleActions",
-                    encode(&m),
-                    None,
-                )
-                .await
-            })
+            (encode(&m), None)
         },
     );
     still_serving();
-    let ch = channel.clone();
     property(
         &runtime,
+        &channel,
         "/selftransfer.v1.AdvisorService/Act",
         (floats(12), any::<bool>(), prop::option::of(any::<u64>())),
         move |(observations, deterministic, seed)| {
-            let ch = ch.clone();
             let m = pb::ActRequest {
                 observations,
                 deterministic,
                 seed,
             };
-            Box::pin(async move {
-                raw_call(&ch, "/selftransfer.v1.AdvisorService/Act", encode(&m), None).await
-            })
+            (encode(&m), None)
         },
     );
     still_serving();
-    let ch = channel.clone();
     property(
         &runtime,
+        &channel,
         "/selftransfer.v1.AdvisorService/LoadAdvisor",
         (
             prop::collection::vec(any::<u8>(), 0..512),
@@ -465,7 +439,6 @@ fn every_advisor_rpc_answers_random_input_with_documented_codes() {
             any::<bool>(),
         ),
         move |(bytes, torchscript, version, with_token)| {
-            let ch = ch.clone();
             let advisor = if torchscript {
                 pb::load_advisor_request::Advisor::Torchscript(bytes)
             } else {
@@ -475,15 +448,7 @@ fn every_advisor_rpc_answers_random_input_with_documented_codes() {
                 advisor: Some(advisor),
                 version,
             };
-            Box::pin(async move {
-                raw_call(
-                    &ch,
-                    "/selftransfer.v1.AdvisorService/LoadAdvisor",
-                    encode(&m),
-                    with_token.then_some("admin-secret"),
-                )
-                .await
-            })
+            (encode(&m), with_token.then_some("admin-secret"))
         },
     );
     still_serving();
@@ -578,52 +543,30 @@ fn every_learner_rpc_answers_random_input_with_documented_codes() {
         ),
     ];
     for (path, valid_bytes) in paths_and_valid {
-        let ch = channel.clone();
-        property(&runtime, path, body(valid_bytes), move |bytes| {
-            let ch = ch.clone();
-            Box::pin(async move { raw_call(&ch, path, bytes, None).await })
+        property(&runtime, &channel, path, body(valid_bytes), |bytes| {
+            (bytes, None)
         });
         still_serving();
     }
-    let ch = channel.clone();
     property(
         &runtime,
+        &channel,
         "/selftransfer.v1.LearnerService/SendTransitions",
         transition_batch(run_id.clone()),
-        move |b| {
-            let ch = ch.clone();
-            Box::pin(async move {
-                raw_call(
-                    &ch,
-                    "/selftransfer.v1.LearnerService/SendTransitions",
-                    encode(&b),
-                    None,
-                )
-                .await
-            })
-        },
+        move |b| (encode(&b), None),
     );
     still_serving();
-    let ch = channel.clone();
     property(
         &runtime,
+        &channel,
         "/selftransfer.v1.LearnerService/DistillBatches",
         (small_u32(), small_u32()),
         move |(batch_size, batches)| {
-            let ch = ch.clone();
             let m = pb::DistillBatchesRequest {
                 batch_size,
                 batches,
             };
-            Box::pin(async move {
-                raw_call(
-                    &ch,
-                    "/selftransfer.v1.LearnerService/DistillBatches",
-                    encode(&m),
-                    None,
-                )
-                .await
-            })
+            (encode(&m), None)
         },
     );
     still_serving();
