@@ -73,41 +73,12 @@ pub struct AdvisorClient {
     admin_token: Option<String>,
 }
 
-/// A gRPC endpoint for `host:port` (or a full URI) with the settings every client here uses:
-/// no Nagle delay, a 5 s connect timeout, HTTP/2 keep-alive, and TLS when the process set it
-/// up ([`crate::tls::set_client_tls`]).
+/// [`selftransfer_service::endpoint`], with a bad address as a [`ClientError`].
 pub fn endpoint(addr: &str) -> Result<Endpoint, ClientError> {
-    let tls = crate::tls::client_tls();
-    let uri = if addr.contains("://") {
-        addr.to_owned()
-    } else if tls.is_some() {
-        format!("https://{addr}")
-    } else {
-        format!("http://{addr}")
-    };
-    let endpoint = Endpoint::from_shared(uri)
-        .map_err(|source| ClientError::Address {
-            addr: addr.to_owned(),
-            source,
-        })?
-        .tcp_nodelay(true)
-        .connect_timeout(Duration::from_secs(5))
-        // A peer that stops answering pings (a hung process, a partition) is dropped within
-        // about 20 s, even on an idle connection, so that calls fail over instead of hanging.
-        .http2_keep_alive_interval(Duration::from_secs(10))
-        .keep_alive_timeout(Duration::from_secs(10))
-        .keep_alive_while_idle(true);
-    match tls {
-        Some(config) => {
-            endpoint
-                .tls_config(config.clone())
-                .map_err(|source| ClientError::Address {
-                    addr: addr.to_owned(),
-                    source,
-                })
-        }
-        None => Ok(endpoint),
-    }
+    selftransfer_service::endpoint(addr).map_err(|source| ClientError::Address {
+        addr: addr.to_owned(),
+        source,
+    })
 }
 
 impl AdvisorClient {
@@ -131,8 +102,8 @@ impl AdvisorClient {
     pub fn from_channel(channel: Channel) -> Self {
         Self {
             inner: AdvisorServiceClient::new(channel)
-                .max_decoding_message_size(64 << 20)
-                .max_encoding_message_size(64 << 20),
+                .max_decoding_message_size(selftransfer_service::MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(selftransfer_service::MAX_MESSAGE_BYTES),
             retry: RetryPolicy::default(),
             admin_token: None,
         }

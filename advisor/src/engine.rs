@@ -9,22 +9,28 @@
 //! finite gets its own error; a batch that fails (a forward pass that raises, or a panic) is
 //! answered again one job at a time, so only the job that fails gets INTERNAL.
 
-use std::cell::RefCell;
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
-use rand::{Rng, RngCore, SeedableRng};
+use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use selftransfer_policy::AdvisorPolicy;
-use selftransfer_policy::distribution::{mode_squashed, sample_squashed};
-use selftransfer_policy::intersection::{self, Scratch, Source, SquashedGaussian, state_rng};
+use selftransfer_policy::intersection::{self, Source};
 use tokio::sync::oneshot;
 
 use crate::metrics::Metrics;
+
+mod failures;
+mod per_state;
+mod probe;
+
+use failures::{advisor_failed, finite_or_failed, non_finite_gaussian, non_finite_input};
+use per_state::{answer_job, intersect_answer, intersect_states};
+pub use probe::probe;
 
 /// Batching and queueing limits of the engine.
 #[derive(Clone, Debug)]
@@ -99,83 +105,6 @@ pub enum Answer {
         code: tonic::Code,
         message: String,
     },
-}
-
-impl Answer {
-    fn failed(code: tonic::Code, message: impl Into<String>) -> Self {
-        Self::Failed {
-            code,
-            message: message.into(),
-        }
-    }
-
-    /// The first state whose answer holds a non-finite value (samples all belong to state 0).
-    fn non_finite_state(&self, d: usize) -> Option<usize> {
-        match self {
-            Self::Intersect { actions, .. } => non_finite_row(actions, d),
-            Self::Sample { actions, .. } => non_finite_row(actions, d).map(|_| 0),
-            Self::Act {
-                actions,
-                mean,
-                log_std,
-                ..
-            } => [actions, mean, log_std]
-                .into_iter()
-                .filter_map(|v| non_finite_row(v, d))
-                .min(),
-            Self::Failed { .. } => None,
-        }
-    }
-}
-
-/// The row (of `d` values) of the first non-finite value.
-fn non_finite_row(values: &[f32], d: usize) -> Option<usize> {
-    values.iter().position(|v| !v.is_finite()).map(|i| i / d)
-}
-
-/// The first state whose advisor Gaussian (`mean`, `log_std`, `d` per state) is not finite.
-fn non_finite_gaussian(mean: &[f32], log_std: &[f32], d: usize) -> Option<usize> {
-    [mean, log_std]
-        .into_iter()
-        .filter_map(|v| non_finite_row(v, d))
-        .min()
-}
-
-/// The failure of a job whose advisor Gaussian is not finite at `state`.
-fn non_finite_input(state: usize) -> Answer {
-    Answer::failed(
-        tonic::Code::InvalidArgument,
-        format!(
-            "the advisor's output for state {state} is not finite \
-             (observation outside the range it was trained on?)"
-        ),
-    )
-}
-
-/// `answer`, or the failure naming its first state with a non-finite value.
-fn finite_or_failed(answer: Answer, d: usize) -> Answer {
-    match answer.non_finite_state(d) {
-        Some(state) => Answer::failed(
-            tonic::Code::InvalidArgument,
-            format!(
-                "the action for state {state} is not finite (inputs outside the range \
-                 the advisor was trained on?)"
-            ),
-        ),
-        None => answer,
-    }
-}
-
-/// The INTERNAL answer of jobs whose forward pass failed (`Some(reason)`) or panicked.
-fn advisor_failed(reason: Option<&str>) -> Answer {
-    let message = match reason {
-        Some(reason) => format!(
-            "the advisor failed on this request: {}",
-            crate::validate::brief(reason)
-        ),
-        None => "the advisor failed on this request (see the server log)".to_owned(),
-    };
-    Answer::failed(tonic::Code::Internal, message)
 }
 
 /// A replacement advisor, parsed and checked by the caller.
@@ -556,48 +485,6 @@ impl Engine {
     }
 }
 
-/// Observations a new advisor is tried on before it is swapped in: zeros, then fixed
-/// standard-normal draws.
-const PROBE_STATES: usize = 8;
-
-/// Runs `advisor` on a zero observation and a few fixed standard-normal ones; refuses one
-/// whose forward pass fails or panics, or whose Gaussian is not finite. Returns why.
-pub fn probe(advisor: &AdvisorPolicy) -> Result<(), String> {
-    let (obs_dim, d) = (advisor.obs_dim(), advisor.act_dim());
-    let mut rng = ChaCha8Rng::seed_from_u64(0x5e1f_7a45);
-    let mut obs = vec![0.0f32; obs_dim];
-    while obs.len() < PROBE_STATES * obs_dim {
-        // Box-Muller; 1 - u lies in (0, 1], so the logarithm is finite.
-        let (u, v): (f64, f64) = (rng.random(), rng.random());
-        let r = (-2.0 * (1.0 - u).ln()).sqrt();
-        obs.push((r * (std::f64::consts::TAU * v).cos()) as f32);
-    }
-    let (mut mean, mut log_std) = (
-        vec![0.0f32; PROBE_STATES * d],
-        vec![0.0f32; PROBE_STATES * d],
-    );
-    let ran = std::panic::catch_unwind(AssertUnwindSafe(|| {
-        advisor.try_gaussian_params(&obs, &mut mean, &mut log_std)
-    }));
-    match ran {
-        Err(_) => return Err("the advisor panicked on a probe observation".into()),
-        Ok(Err(e)) => {
-            return Err(format!(
-                "the advisor fails on a probe observation: {}",
-                crate::validate::brief(&e)
-            ));
-        }
-        Ok(Ok(())) => {}
-    }
-    match non_finite_gaussian(&mean, &log_std, d) {
-        Some(0) => Err("the advisor's output for a zero observation is not finite".into()),
-        Some(_) => {
-            Err("the advisor's output for a standard-normal observation is not finite".into())
-        }
-        None => Ok(()),
-    }
-}
-
 /// An intersection job with more candidates than this in all (states x N) is answered in
 /// pieces of `PIECE_STATES` states, so that small jobs are not held up behind it: above 64
 /// states at N = 4,096.
@@ -607,266 +494,5 @@ const PIECE_STATES: usize = 32;
 /// Batches with at most this many states are answered on the engine thread itself.
 const INLINE_STATES: usize = 2;
 
-thread_local! {
-    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
-}
-
-/// Intersects states `first..first + actions.len() / d` of one job: `learner` and `advisor`
-/// hold the Gaussians of exactly those states; state `first + i` draws from its own stream
-/// `state_rng(seed, first + i)`, so a job answered in pieces answers as it would whole.
-#[allow(clippy::too_many_arguments)]
-fn intersect_states(
-    params: &intersection::Params,
-    learner: (&[f32], &[f32]),
-    advisor: (&[f32], &[f32]),
-    d: usize,
-    seed: u64,
-    first: usize,
-    actions: &mut [f32],
-    parallel: bool,
-) -> Vec<intersection::Outcome> {
-    let one = |(i, out): (usize, &mut [f32])| {
-        let s = i * d..(i + 1) * d;
-        let learner = SquashedGaussian {
-            mean: &learner.0[s.clone()],
-            log_std: &learner.1[s.clone()],
-        };
-        let advisor = SquashedGaussian {
-            mean: &advisor.0[s.clone()],
-            log_std: &advisor.1[s],
-        };
-        let mut rng = state_rng(seed, first + i);
-        SCRATCH.with_borrow_mut(|scratch| {
-            intersection::intersect(params, learner, advisor, &mut rng, scratch, out)
-        })
-    };
-    if parallel {
-        actions.par_chunks_mut(d).enumerate().map(one).collect()
-    } else {
-        actions.chunks_mut(d).enumerate().map(one).collect()
-    }
-}
-
-fn intersect_answer(actions: Vec<f32>, outcomes: &[intersection::Outcome], version: u64) -> Answer {
-    Answer::Intersect {
-        actions,
-        sources: outcomes.iter().map(|o| o.source).collect(),
-        accepted_index: outcomes
-            .iter()
-            .map(|o| o.accepted_index.map_or(-1, |i| i as i32))
-            .collect(),
-        examined: outcomes.iter().map(|o| o.examined).collect(),
-        version,
-    }
-}
-
-fn answer_job(
-    job: &Job,
-    advisor: (&[f32], &[f32]),
-    d: usize,
-    seed: u64,
-    version: u64,
-    parallel: bool,
-) -> Answer {
-    let (advisor_mean, advisor_log_std) = advisor;
-    let states = advisor_mean.len() / d;
-    match &job.query {
-        Query::Intersect {
-            learner_mean,
-            learner_log_std,
-            params,
-        } => {
-            let mut actions = vec![0.0; states * d];
-            let outcomes = intersect_states(
-                params,
-                (learner_mean, learner_log_std),
-                advisor,
-                d,
-                seed,
-                0,
-                &mut actions,
-                parallel,
-            );
-            intersect_answer(actions, &outcomes, version)
-        }
-        Query::Sample { count } => {
-            let mut actions = vec![0.0; count * d];
-            let mut rng = state_rng(seed, 0);
-            for out in actions.chunks_exact_mut(d) {
-                sample_squashed(advisor_mean, advisor_log_std, &mut rng, out);
-            }
-            Answer::Sample { actions, version }
-        }
-        Query::Act { deterministic } => {
-            let mut actions = vec![0.0; states * d];
-            for (i, out) in actions.chunks_exact_mut(d).enumerate() {
-                let s = i * d..(i + 1) * d;
-                if *deterministic {
-                    mode_squashed(&advisor_mean[s], out);
-                } else {
-                    let mut rng = state_rng(seed, i);
-                    sample_squashed(&advisor_mean[s.clone()], &advisor_log_std[s], &mut rng, out);
-                }
-            }
-            Answer::Act {
-                actions,
-                mean: advisor_mean.to_vec(),
-                log_std: advisor_log_std.to_vec(),
-                version,
-            }
-        }
-    }
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_seed};
-    use tch::Device;
-
-    fn actor(hidden: Vec<usize>) -> GaussianActor {
-        let mut config = ActorConfig::new(3, 2, ActionScale::new(vec![-1.0; 2], vec![1.0; 2]));
-        config.hidden = hidden;
-        with_torch_seed(0, || GaussianActor::new(config, Device::Cpu))
-    }
-
-    fn fill(actor: &GaussianActor, value: f64) {
-        tch::no_grad(|| {
-            let _ = actor.params.flat.shallow_clone().fill_(value);
-        });
-    }
-
-    /// A TorchScript advisor for 3 observations and 1 action, traced from `forward` (obs
-    /// [B, 3] to one [B, 2] tensor: mean | log_std, our exporter's layout).
-    fn traced(forward: impl Fn(&tch::Tensor) -> tch::Tensor) -> AdvisorPolicy {
-        let example = tch::Tensor::zeros([2, 3], (tch::Kind::Float, Device::Cpu));
-        let module = tch::CModule::create_by_tracing("Traced", "forward", &[example], &mut |x| {
-            vec![forward(&x[0])]
-        })
-        .unwrap();
-        AdvisorPolicy::TorchScript {
-            module,
-            obs_dim: 3,
-            act_dim: 1,
-            device: Device::Cpu,
-        }
-    }
-
-    /// Queues a deterministic `Act` job for `obs`; its answer arrives on the receiver.
-    fn act(engine: &EngineHandle, obs: Vec<f32>) -> oneshot::Receiver<Answer> {
-        let (reply, answer) = oneshot::channel();
-        let job = Job {
-            obs,
-            query: Query::Act {
-                deterministic: true,
-            },
-            seed: Some(1),
-            reply,
-            enqueued: Instant::now(),
-        };
-        engine.submit(job).unwrap();
-        answer
-    }
-
-    #[test]
-    fn probe_refuses_an_advisor_with_non_finite_outputs() {
-        let a = actor(vec![16, 16]);
-        let advisor = AdvisorPolicy::Native(a);
-        assert_eq!(probe(&advisor), Ok(()));
-        if let AdvisorPolicy::Native(a) = &advisor {
-            fill(a, f64::NAN);
-        }
-        let err = probe(&advisor).unwrap_err();
-        assert!(err.contains("not finite"), "{err}");
-    }
-
-    #[test]
-    fn a_non_finite_output_fails_its_own_job_only() {
-        // All weights 1: an observation of 3e38 overflows to an infinite mean, 0.1 does not.
-        let a = actor(vec![4]);
-        fill(&a, 1.0);
-        let config = EngineConfig {
-            max_batch_wait: Duration::from_millis(200),
-            workers: 1,
-            ..EngineConfig::default()
-        };
-        let metrics = Arc::new(Metrics::default());
-        let engine = start(AdvisorPolicy::Native(a), 0, "init", config, metrics).unwrap();
-        let ask = |obs: Vec<f32>| act(&engine, obs);
-        let huge = ask([0.1, 0.1, 0.1, 3e38, 3e38, 3e38].to_vec());
-        let fine = ask(vec![0.1; 3]);
-        match huge.blocking_recv().unwrap() {
-            Answer::Failed { code, message } => {
-                assert_eq!(code, tonic::Code::InvalidArgument);
-                assert!(message.contains("state 1"), "{message}");
-            }
-            other => panic!("expected a failure, got {other:?}"),
-        }
-        match fine.blocking_recv().unwrap() {
-            Answer::Act { actions, mean, .. } => {
-                assert!(actions.iter().chain(&mean).all(|v| v.is_finite()));
-            }
-            other => panic!("expected an answer, got {other:?}"),
-        }
-    }
-
-    #[test]
-    fn a_poison_job_fails_alone() {
-        // A TorchScript advisor (one [B, 2] output: mean | log_std) that raises for an
-        // observation whose first value is 4 or more (an index out of range) and answers the
-        // others: batched with good jobs, only its own job fails.
-        let advisor = traced(|x| {
-            let table = tch::Tensor::zeros([4, 2], (tch::Kind::Float, Device::Cpu));
-            let index = x
-                .narrow(1, 0, 1)
-                .abs()
-                .floor()
-                .to_kind(tch::Kind::Int64)
-                .view([-1]);
-            table.index_select(0, &index)
-        });
-        let config = EngineConfig {
-            max_batch_wait: Duration::from_millis(200),
-            workers: 1,
-            ..EngineConfig::default()
-        };
-        let engine = start(
-            advisor,
-            0,
-            "torchscript",
-            config,
-            Arc::new(Metrics::default()),
-        )
-        .unwrap();
-        let ask = |first: f32| act(&engine, vec![first, 0.0, 0.0]);
-        let poison = ask(5.0);
-        let good: Vec<_> = (0..10).map(|i| ask(i as f32 * 0.3)).collect();
-        match poison.blocking_recv().unwrap() {
-            Answer::Failed { code, message } => {
-                assert_eq!(code, tonic::Code::Internal);
-                assert!(!message.contains('\n'), "{message}");
-            }
-            other => panic!("expected a failure, got {other:?}"),
-        }
-        for answer in good {
-            match answer.blocking_recv().unwrap() {
-                Answer::Act { actions, .. } => assert_eq!(actions, [0.0]),
-                other => panic!("a good job failed: {other:?}"),
-            }
-        }
-    }
-
-    #[test]
-    fn probe_refuses_a_torchscript_advisor_whose_mean_is_nan() {
-        let advisor = traced(|x| x.narrow(1, 0, 2) * f64::NAN);
-        let err = probe(&advisor).unwrap_err();
-        assert!(err.contains("not finite"), "{err}");
-    }
-
-    #[test]
-    fn non_finite_rows_are_found() {
-        assert_eq!(non_finite_row(&[0.0, 1.0, 2.0, 3.0], 2), None);
-        assert_eq!(non_finite_row(&[0.0, 1.0, 2.0, f32::NAN], 2), Some(1));
-        assert_eq!(non_finite_row(&[f32::INFINITY, 1.0], 2), Some(0));
-    }
-}
+mod tests;

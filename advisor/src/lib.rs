@@ -8,7 +8,6 @@ pub mod engine;
 pub mod metrics;
 pub mod server;
 pub mod service;
-pub mod tls;
 pub mod validate;
 
 pub use client::{AdvisorClient, ClientError};

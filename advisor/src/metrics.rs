@@ -1,8 +1,5 @@
 //! Prometheus metrics of the advisor service, served as OpenMetrics text on `GET /metrics`.
 
-use std::net::SocketAddr;
-use std::sync::Arc;
-
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
@@ -41,6 +38,8 @@ pub struct Metrics {
     pub queue_depth: Gauge,
     pub advisor_version: Gauge,
     pub swaps: Counter,
+    /// TCP connections accepted and open.
+    pub connections: selftransfer_service::Connections,
 }
 
 fn latency_histogram() -> Histogram {
@@ -81,6 +80,8 @@ impl Default for Metrics {
             advisor_version.clone(),
         );
         registry.register("swaps", "Advisor hot swaps", swaps.clone());
+        let connections = selftransfer_service::Connections::default();
+        connections.register(&mut registry);
         Self {
             registry,
             requests,
@@ -92,6 +93,7 @@ impl Default for Metrics {
             queue_depth,
             advisor_version,
             swaps,
+            connections,
         }
     }
 }
@@ -99,10 +101,7 @@ impl Default for Metrics {
 impl Metrics {
     /// The OpenMetrics text exposition.
     pub fn encode(&self) -> String {
-        let mut text = String::new();
-        prometheus_client::encoding::text::encode(&mut text, &self.registry)
-            .expect("writing to a String cannot fail");
-        text
+        selftransfer_service::metrics::encode(&self.registry)
     }
 
     pub fn record(&self, rpc: &'static str, code: tonic::Code, elapsed: std::time::Duration) {
@@ -128,49 +127,4 @@ fn code_name(code: tonic::Code) -> String {
         name.push(c.to_ascii_lowercase());
     }
     name
-}
-
-/// Serves `GET /metrics` on `listener` until the process ends.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
-    metrics: Arc<Metrics>,
-) -> std::io::Result<()> {
-    serve_text(listener, move || {
-        let metrics = metrics.clone();
-        async move { metrics.encode() }
-    })
-    .await
-}
-
-/// Serves `GET /metrics` with the OpenMetrics text that `render` produces at each scrape (the
-/// learner and the actors render theirs from their current counters).
-pub async fn serve_text<F, Fut>(listener: tokio::net::TcpListener, render: F) -> std::io::Result<()>
-where
-    F: Fn() -> Fut + Clone + Send + Sync + 'static,
-    Fut: std::future::Future<Output = String> + Send + 'static,
-{
-    use axum::routing::get;
-    let app = axum::Router::new().route(
-        "/metrics",
-        get(move || {
-            let render = render.clone();
-            async move {
-                (
-                    [(
-                        axum::http::header::CONTENT_TYPE,
-                        "application/openmetrics-text; version=1.0.0; charset=utf-8",
-                    )],
-                    render().await,
-                )
-            }
-        }),
-    );
-    axum::serve(listener, app).await
-}
-
-/// Binds the metrics listener, logging where it serves.
-pub async fn bind(addr: SocketAddr) -> std::io::Result<tokio::net::TcpListener> {
-    let listener = tokio::net::TcpListener::bind(addr).await?;
-    tracing::info!(addr = %listener.local_addr()?, "metrics on /metrics");
-    Ok(listener)
 }

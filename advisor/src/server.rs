@@ -1,5 +1,5 @@
-//! Assembles and runs the advisor server: the engine, the gRPC service with health and
-//! reflection, and the metrics endpoint.
+//! Assembles and runs the advisor server: the engine, and the gRPC service started with
+//! health, reflection and the metrics endpoint.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -9,11 +9,11 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use selftransfer_policy::{ActionScale, ActorConfig, AdvisorPolicy, GaussianActor};
 use selftransfer_proto::v1::advisor_service_server::AdvisorServiceServer;
+use selftransfer_service::Grpc;
 use tch::Device;
-use tonic::transport::server::TcpIncoming;
 
 use crate::engine::{self, EngineConfig};
-use crate::metrics::{self, Metrics};
+use crate::metrics::Metrics;
 use crate::service::AdvisorServer;
 use crate::validate::Limits;
 
@@ -35,7 +35,7 @@ pub struct ServerConfig {
     /// Where to serve `/metrics`; `None`: no metrics endpoint.
     pub metrics_addr: Option<SocketAddr>,
     /// Serve gRPC over TLS with this certificate and key.
-    pub tls: Option<crate::tls::ServerTls>,
+    pub tls: Option<selftransfer_service::tls::ServerTls>,
 }
 
 impl ServerConfig {
@@ -111,39 +111,22 @@ pub async fn serve(
 ) -> Result<()> {
     let metrics = Arc::new(Metrics::default());
     let service = build(&config, metrics.clone())?;
-    if let Some(addr) = config.metrics_addr {
-        let listener = metrics::bind(addr)
-            .await
-            .context("binding the metrics address")?;
-        tokio::spawn(metrics::serve(listener, metrics.clone()));
-    }
-    let (health_reporter, health) = tonic_health::server::health_reporter();
-    health_reporter
-        .set_serving::<AdvisorServiceServer<AdvisorServer>>()
-        .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(selftransfer_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .context("building the reflection service")?;
     let max = config.limits.max_message_bytes;
     let advisor = AdvisorServiceServer::new(service)
         .max_decoding_message_size(max)
         .max_encoding_message_size(max);
-    let mut builder = tonic::transport::Server::builder();
-    if let Some(tls) = &config.tls {
-        builder = builder
-            .tls_config(tls.config()?)
-            .context("setting up TLS")?;
-    }
-    builder
-        .add_service(health)
-        .add_service(reflection)
-        .add_service(advisor)
-        .serve_with_incoming_shutdown(
-            TcpIncoming::from(listener).with_nodelay(Some(true)),
-            shutdown,
-        )
-        .await
-        .context("serving gRPC")
+    let connections = metrics.connections.clone();
+    let render = move || {
+        let metrics = metrics.clone();
+        async move { metrics.encode() }
+    };
+    selftransfer_service::serve(
+        Grpc::new(advisor),
+        listener,
+        &connections,
+        config.tls.as_ref(),
+        config.metrics_addr.map(|addr| (addr, render)),
+        shutdown,
+    )
+    .await
 }

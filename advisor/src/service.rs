@@ -8,7 +8,6 @@ use selftransfer_envs::EnvSpec;
 use selftransfer_policy::AdvisorPolicy;
 use selftransfer_policy::intersection::{self, Method, Source};
 use selftransfer_proto::v1 as pb;
-use subtle::ConstantTimeEq;
 use tch::Device;
 use tokio::sync::oneshot;
 use tokio_stream::Stream;
@@ -168,7 +167,7 @@ impl Inner {
                  (start it with --admin-token-file)",
             ));
         };
-        check_bearer(metadata, expected, "admin")
+        selftransfer_service::check_bearer(metadata, expected, "admin")
     }
 
     async fn load(&self, r: pb::LoadAdvisorRequest) -> Result<pb::LoadAdvisorResponse, Status> {
@@ -243,31 +242,6 @@ impl Inner {
     }
 }
 
-/// Checks `authorization: Bearer <token>` against `expected` (in constant time); `what` names
-/// the token in the error ("admin", "actor"). The scheme is case-insensitive (RFC 7235).
-pub fn check_bearer(metadata: &MetadataMap, expected: &str, what: &str) -> Result<(), Status> {
-    let given = metadata
-        .get("authorization")
-        .and_then(|v| v.to_str().ok())
-        .and_then(bearer_token);
-    match given {
-        Some(token) if bool::from(token.as_bytes().ct_eq(expected.as_bytes())) => Ok(()),
-        Some(_) => Err(Status::unauthenticated(format!(
-            "the {what} token is wrong"
-        ))),
-        None => Err(Status::unauthenticated(format!(
-            "this call needs `authorization: Bearer <{what} token>`"
-        ))),
-    }
-}
-
-/// The token of an `Authorization` value `Bearer <token>`, the scheme in any case.
-fn bearer_token(value: &str) -> Option<&str> {
-    let (scheme, token) = value.trim().split_once(' ')?;
-    let token = token.trim_start();
-    (scheme.eq_ignore_ascii_case("bearer") && !token.is_empty()).then_some(token)
-}
-
 /// The status that ends a stream whose `frame`-th inbound message could not be read. tonic
 /// reports a frame that does not decode as INTERNAL; it is the client's error.
 fn inbound_error(frame: u64, status: &Status) -> Status {
@@ -310,6 +284,7 @@ impl pb::advisor_service_server::AdvisorService for AdvisorServer {
             max_states_per_request: inner.limits.max_states_per_request,
             max_message_bytes: inner.limits.max_message_bytes as u64,
             advisor_origin: inner.engine.origin().to_owned(),
+            max_candidates_per_request: inner.limits.max_candidates_per_request,
         }))
     }
 
@@ -474,45 +449,6 @@ impl pb::advisor_service_server::AdvisorService for AdvisorServer {
 mod tests {
     use super::*;
     use tonic::Code;
-
-    fn with_authorization(value: &str) -> MetadataMap {
-        let mut metadata = MetadataMap::new();
-        metadata.insert("authorization", value.parse().unwrap());
-        metadata
-    }
-
-    #[test]
-    fn the_bearer_scheme_is_case_insensitive() {
-        for value in [
-            "Bearer s3cret",
-            "bearer s3cret",
-            "BEARER s3cret",
-            "bEaReR  s3cret",
-        ] {
-            assert!(
-                check_bearer(&with_authorization(value), "s3cret", "admin").is_ok(),
-                "{value}"
-            );
-        }
-        for value in [
-            "Bearer s3cre",
-            "Bearer s3cret2",
-            "Basic s3cret",
-            "Bearer",
-            "s3cret",
-        ] {
-            let err = check_bearer(&with_authorization(value), "s3cret", "admin").unwrap_err();
-            assert_eq!(err.code(), Code::Unauthenticated, "{value}");
-        }
-        let err = check_bearer(&MetadataMap::new(), "s3cret", "admin").unwrap_err();
-        assert!(
-            err.message().contains("Bearer <admin token>"),
-            "{}",
-            err.message()
-        );
-        assert_eq!(bearer_token("Bearer  abc"), Some("abc"));
-        assert_eq!(bearer_token("Bearerabc"), None);
-    }
 
     #[test]
     fn an_unreadable_frame_names_itself() {

@@ -1,6 +1,6 @@
 //! Checks of every request field, each failure a gRPC status whose message says what was wrong.
 
-use selftransfer_policy::intersection::Method;
+use selftransfer_policy::intersection::{self, Method};
 use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use selftransfer_proto::v1::IntersectionMethod;
 use tonic::Status;
@@ -14,7 +14,7 @@ pub struct Limits {
     pub max_states_per_request: u32,
     /// Most advisor candidates one request may ask for, states x candidates: caps a request's
     /// work (4,096 states at N = 65,536 take seconds and hold up the small queries batched
-    /// with them). The default, 2^24, is 4,096 states at N = 4,096. `Info` does not report it.
+    /// with them). The default, 2^24, is 4,096 states at N = 4,096; `Info` reports it.
     pub max_candidates_per_request: u64,
     /// Largest message the server decodes or encodes (weights can be large).
     pub max_message_bytes: usize,
@@ -26,13 +26,13 @@ pub struct Limits {
 impl Default for Limits {
     fn default() -> Self {
         Self {
-            default_candidates: 4096,
+            default_candidates: intersection::DEFAULT_CANDIDATES as u32,
             max_candidates: 65_536,
             max_states_per_request: 4096,
             max_candidates_per_request: 1 << 24,
-            max_message_bytes: 64 << 20,
+            max_message_bytes: selftransfer_service::MAX_MESSAGE_BYTES,
             default_method: Method::Sampled,
-            default_psi: 0.1,
+            default_psi: intersection::DEFAULT_PSI,
         }
     }
 }

@@ -88,7 +88,7 @@ pub fn advise(args: AdviseArgs) -> Result<()> {
 }
 
 /// The query answered by `Advise for AdvisorPolicy`, with the service's defaults for the
-/// options left out (4096 candidates, psi 0.1, a random seed).
+/// options left out (`Limits::default()`: candidates, psi; and a random seed).
 fn advise_in_process(args: &AdviseArgs, path: &std::path::Path) -> Result<()> {
     use selftransfer_actor::{ActionSource, AdviceQuery, Advise, StepAdvice};
     let env = args.env.as_deref().context("--snapshot needs --env")?;

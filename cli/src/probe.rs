@@ -4,39 +4,11 @@
 //! - `selftransfer status`: the learner service's counters (`LearnerService.Status`) as JSON.
 //! - `selftransfer machine`: the CPU and the code paths it runs (CI prints it before the tests).
 
-use std::time::Duration;
-
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
-use selftransfer_proto::v1 as pb;
-use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
-
-/// Runs `call` (named `what` in errors) on a channel to `addr` (TLS if the process set it up),
-/// with `timeout_s` on the connection and on the call.
-fn with_channel<T, F, Fut>(addr: &str, timeout_s: f64, what: &str, call: F) -> Result<T>
-where
-    F: FnOnce(tonic::transport::Channel) -> Fut,
-    Fut: std::future::Future<Output = Result<T, tonic::Status>>,
-{
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let timeout = Duration::from_secs_f64(timeout_s.max(0.01));
-    runtime.block_on(async {
-        let channel = selftransfer_advisor::client::endpoint(addr)?
-            .connect_timeout(timeout)
-            .timeout(timeout)
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {addr}"))?;
-        call(channel)
-            .await
-            .with_context(|| format!("{what} of {addr}"))
-    })
-}
 
 #[derive(Args)]
 pub struct HealthArgs {
@@ -55,7 +27,7 @@ pub fn health(args: HealthArgs) -> Result<()> {
     let request = HealthCheckRequest {
         service: args.service.clone(),
     };
-    let status = with_channel(
+    let status = selftransfer_service::channel::call(
         &args.addr,
         args.timeout_s,
         "health check",
@@ -80,18 +52,8 @@ pub struct StatusArgs {
     timeout_s: f64,
 }
 
-/// The learner service's `Status`.
-pub fn learner_status(addr: &str, timeout_s: f64) -> Result<pb::StatusResponse> {
-    with_channel(addr, timeout_s, "Status", |channel| async move {
-        let reply = LearnerServiceClient::new(channel)
-            .status(pb::StatusRequest {})
-            .await?;
-        Ok(reply.into_inner())
-    })
-}
-
 pub fn status(args: StatusArgs) -> Result<()> {
-    let s = learner_status(&args.learner, args.timeout_s)?;
+    let s = selftransfer_learner::client::status(&args.learner, args.timeout_s)?;
     let json = serde_json::json!({
         "env_steps": s.env_steps,
         "episodes": s.episodes,

@@ -13,7 +13,6 @@ mod scene;
 mod space;
 mod time_feature;
 mod time_limit;
-mod vec_env;
 
 pub use pendulum::Pendulum;
 pub use registry::{EnvError, TIME_FEATURE_SUFFIX, make, names};
@@ -21,7 +20,6 @@ pub use scene::{Primitive, Scene};
 pub use space::BoxSpace;
 pub use time_feature::TimeFeature;
 pub use time_limit::TimeLimit;
-pub use vec_env::VecEnv;
 
 /// Static description of an environment.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]

@@ -1,334 +1,325 @@
-//! Dual Policy Distillation (Lai et al. 2020, arXiv 2006.04061) on SAC: two learners, each
-//! also pulled toward its partner's actions on states where the partner's critic says the
-//! partner is better.
+//! `selftransfer train --method dpd`: Dual Policy Distillation (Lai et al. 2020) on our SAC.
 //!
-//! For a student S, its partner (teacher) T and a batch of states s_b from T's replay buffer,
-//! with deterministic actions a_S = tanh(mu_S(s)), a_T = tanh(mu_T(s)) (in the [-1, 1] action
-//! space the critics and the replay buffer use):
-//!
-//!   xi_b = Q_T(s_b, a_T) - Q_S(s_b, a_S)              (Q: the minimum of the twin critics)
-//!   w_b  = clip(exp(beta xi_b), 0.01, 100),   w~_b = w_b / mean_b(w_b)
-//!   L    = mean_b w~_b || tanh(mu_S(s_b)) - a_T ||^2
-//!
-//! Only the student's actor gets a gradient; both critics and the teacher's actor are read
-//! under no_grad. The squared error on the squashed mean is DPD's deterministic-policy loss
-//! carried over to a squashed Gaussian: it moves the mode toward the teacher's action and
-//! leaves log_std to SAC's entropy term (a log-likelihood loss would also shrink the student's
-//! variance, fighting the temperature). docs/ALGORITHMS.md gives the full reasoning.
+//! Two SAC learners with different initialisations, each with its own environment, replay
+//! buffer and run folder (`learner-0/`, `learner-1/`), step in turn and split the step budget.
+//! After each SAC update, a learner takes one distillation step on a batch of states from its
+//! partner's replay buffer (`selftransfer_sac::dpd`). The run folder's `metrics.csv` holds
+//! both learners' episodes in the order they happened, counted together (`episode`, `step`),
+//! with a `learner` column: the x-axis of the figures counts both learners' experience.
 
-use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor};
+use anyhow::Result;
+use selftransfer_sac::{TeacherBatch, generation_seed};
 
-use crate::{Adam, Sac};
+use crate::config::TrainConfig;
+use crate::files::{CsvLog, EpisodeRow, read_rows};
+use crate::run::{RunOptions, TrainSummary, Trainer, plot_run};
+use crate::train::{Worker, steps_bar};
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DpdConfig {
-    /// beta, the temperature of the advantage weight (DPD code: 1).
-    pub beta: f64,
-    /// States per distillation step (DPD code: 512).
-    pub batch_size: usize,
-    /// Learning rate of the distillation optimiser (`None`: the actor's).
-    pub lr: Option<f64>,
+/// Learner k's configuration: half of the steps (learner 0 takes an odd one), its own seed.
+pub fn learner_config(cfg: &TrainConfig, k: u32) -> TrainConfig {
+    let mut c = cfg.clone();
+    c.steps = cfg.steps / 2 + u64::from(k == 0) * (cfg.steps % 2);
+    c.seed = if k == 0 {
+        cfg.seed
+    } else {
+        generation_seed(cfg.seed, 1, false)
+    };
+    c
 }
 
-impl Default for DpdConfig {
-    fn default() -> Self {
-        Self {
-            beta: 1.0,
-            batch_size: 512,
-            lr: None,
+/// Both learners' episodes on one timeline. Learners step in turn (0, then 1), so when learner
+/// k ends its step n its partner has made min(n - 1 + k, partner's budget) steps.
+pub fn merge(rows: [Vec<EpisodeRow>; 2], budgets: [u64; 2]) -> Vec<EpisodeRow> {
+    let mut all: Vec<EpisodeRow> = Vec::new();
+    for (k, rows) in rows.into_iter().enumerate() {
+        for mut r in rows {
+            let partner = (r.step - 1 + k as u64).min(budgets[1 - k]);
+            r.step += partner;
+            r.learner = k as u32;
+            all.push(r);
         }
     }
-}
-
-/// The clip range of the weights, as in the DPD code.
-pub const WEIGHT_MIN: f64 = 0.01;
-pub const WEIGHT_MAX: f64 = 100.0;
-
-/// w~ = w / mean(w) with w = clip(exp(beta (q_teacher - q_student)), 0.01, 100).
-pub fn distillation_weights(q_teacher: &Tensor, q_student: &Tensor, beta: f64) -> Tensor {
-    let w = ((q_teacher - q_student) * beta)
-        .exp()
-        .clamp(WEIGHT_MIN, WEIGHT_MAX);
-    &w / w.mean(Kind::Float)
-}
-
-/// mean_b w_b || a_student_b - a_teacher_b ||^2.
-pub fn distillation_loss(a_student: &Tensor, a_teacher: &Tensor, weights: &Tensor) -> Tensor {
-    let sq = (a_student - a_teacher)
-        .square()
-        .sum_dim_intlist(-1, false, Kind::Float);
-    (sq * weights).mean(Kind::Float)
-}
-
-/// Scalars of one distillation step.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct DistillStats {
-    pub loss: f64,
-    /// Share of the batch where the teacher's Q is the higher one (xi > 0).
-    pub teacher_better: f64,
-}
-
-/// What a student needs of its teacher for one step: states s_b from the teacher's replay
-/// buffer, the teacher's action a_T = tanh(mu_T(s_b)) and Q_T(s_b, a_T). In one process it is
-/// computed from the partner's learner ([`TeacherBatch::sample`]); in the cluster the partner's
-/// own process computes it and sends it over gRPC (`LearnerService.DistillBatch`), and
-/// [`TeacherBatch::from_rows`] checks what arrived.
-pub struct TeacherBatch {
-    /// B x obs_dim.
-    pub obs: Tensor,
-    /// B x act_dim, in [-1, 1].
-    pub action: Tensor,
-    /// B.
-    pub q: Tensor,
-}
-
-impl TeacherBatch {
-    /// `n` states drawn (with `rng`) from `teacher`'s replay buffer, with its actions and Q.
-    pub fn sample(
-        teacher: &mut crate::Learner,
-        n: usize,
-        rng: &mut impl rand::Rng,
-    ) -> Option<Self> {
-        if teacher.replay.is_empty() {
-            return None;
-        }
-        let obs = teacher.replay.sample(n, rng, teacher.device).obs;
-        Some(Self::label(&teacher.sac, obs))
+    all.sort_by_key(|r| r.step);
+    for (i, r) in all.iter_mut().enumerate() {
+        r.episode = i as u64;
     }
-
-    /// The teacher's actions and Q-values on `obs`.
-    pub fn label(teacher: &Sac, obs: Tensor) -> Self {
-        tch::no_grad(|| {
-            let action = teacher.actor.forward(&obs).0.tanh();
-            let q = teacher.critic.forward(&obs, &action).amin(0, false);
-            Self { obs, action, q }
-        })
-    }
-
-    pub fn len(&self) -> usize {
-        self.q.size()[0] as usize
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// The batch as flat row-major vectors (obs, action, q): the wire format.
-    pub fn to_rows(&self) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let flat = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap_or_default();
-        (flat(&self.obs), flat(&self.action), flat(&self.q))
-    }
-
-    /// Rebuilds a batch from the wire format, refusing wrong shapes and non-finite values.
-    pub fn from_rows(
-        obs: &[f32],
-        action: &[f32],
-        q: &[f32],
-        obs_dim: usize,
-        act_dim: usize,
-        device: tch::Device,
-    ) -> Result<Self, String> {
-        let b = q.len();
-        if b == 0 {
-            return Err("an empty distillation batch".into());
-        }
-        if obs.len() != b * obs_dim || action.len() != b * act_dim {
-            return Err(format!(
-                "a batch of {b} states needs obs of {b} x {obs_dim} and actions of {b} x {act_dim}, got {} and {} values",
-                obs.len(),
-                action.len()
-            ));
-        }
-        if !obs.iter().chain(action).chain(q).all(|v| v.is_finite()) {
-            return Err("the distillation batch holds NaN or infinite values".into());
-        }
-        if action.iter().any(|a| a.abs() > 1.0) {
-            return Err("teacher actions must lie in [-1, 1]".into());
-        }
-        let t = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).reshape(shape).to_device(device);
-        Ok(Self {
-            obs: t(obs, &[b as i64, obs_dim as i64]),
-            action: t(action, &[b as i64, act_dim as i64]),
-            q: t(q, &[b as i64]),
-        })
-    }
+    all
 }
 
-/// The distillation optimiser of one learner (Adam over its actor's parameters).
-pub struct Distiller {
-    pub config: DpdConfig,
-    pub opt: Adam,
-}
-
-impl Distiller {
-    pub fn new(config: DpdConfig, student: &Sac) -> Self {
-        let lr = config.lr.unwrap_or(student.config.actor_lr);
-        Self {
-            opt: Adam::new(&student.actor.params.flat, lr, student.config.adam_eps),
-            config,
+/// Both learners' episodes on one timeline when they ran as separate processes (the cluster),
+/// in wall-time order: a row's step adds the partner's step at its latest episode ended by
+/// then (which undercounts the partner by at most its episode in progress).
+pub fn merge_by_wall(rows: [Vec<EpisodeRow>; 2]) -> Vec<EpisodeRow> {
+    let mut all: Vec<EpisodeRow> = Vec::new();
+    for k in 0..2 {
+        let partner = &rows[1 - k];
+        for r in &rows[k] {
+            let ended = partner.partition_point(|p| p.wall_s <= r.wall_s);
+            let mut r = r.clone();
+            r.step += ended.checked_sub(1).map_or(0, |i| partner[i].step);
+            r.learner = k as u32;
+            all.push(r);
         }
     }
-
-    /// One step of L on a teacher batch.
-    pub fn step(&mut self, student: &mut Sac, teacher: &TeacherBatch) -> DistillStats {
-        let obs = &teacher.obs;
-        // One student forward: with gradients for the loss, detached for its own Q.
-        let a_student = student.actor.forward(obs).0.tanh();
-        let q_s = tch::no_grad(|| {
-            student
-                .critic
-                .forward(obs, &a_student.detach())
-                .amin(0, false)
-        });
-        let weights = distillation_weights(&teacher.q, &q_s, self.config.beta);
-        let loss = distillation_loss(&a_student, &teacher.action, &weights);
-        let params: Vec<&Tensor> = student.actor.params.params.iter().collect();
-        let grads = Tensor::run_backward(&[&loss], &params, false, false);
-        self.opt.step_grads(&mut student.actor.params.flat, &grads);
-        DistillStats {
-            loss: loss.double_value(&[]),
-            teacher_better: teacher
-                .q
-                .gt_tensor(&q_s)
-                .to_kind(Kind::Float)
-                .mean(Kind::Float)
-                .double_value(&[]),
-        }
+    all.sort_by(|a, b| a.wall_s.total_cmp(&b.wall_s));
+    for (i, r) in all.iter_mut().enumerate() {
+        r.episode = i as u64;
     }
+    all
+}
 
-    /// The optimiser's moments, for checkpoints.
-    pub fn state(&self) -> Vec<(String, Tensor)> {
-        self.opt.state(STATE_PREFIX)
+/// Writes the run folder's combined `metrics.csv` afresh from `rows`; the log stays open for
+/// the episodes still to come.
+pub fn rewrite_combined(path: &std::path::Path, rows: &[EpisodeRow]) -> Result<CsvLog<EpisodeRow>> {
+    let _ = std::fs::remove_file(path);
+    let mut combined = CsvLog::<EpisodeRow>::open(path, None)?;
+    for r in rows {
+        combined.write(r)?;
     }
+    Ok(combined)
+}
 
-    /// Restores what [`Distiller::state`] saved.
-    pub fn load_state(
-        &mut self,
-        named: &std::collections::HashMap<String, Tensor>,
-    ) -> Result<(), String> {
-        self.opt.load_state(STATE_PREFIX, named)
+/// The run's summary from its two learners': counts add up, the last-10 return is the better
+/// learner's.
+pub fn combine(learners: Vec<TrainSummary>) -> TrainSummary {
+    TrainSummary {
+        episodes: learners.iter().map(|l| l.episodes).sum(),
+        env_steps: learners.iter().map(|l| l.env_steps).sum(),
+        updates: learners.iter().map(|l| l.updates).sum(),
+        last10_mean_return: learners
+            .iter()
+            .map(|l| l.last10_mean_return)
+            .fold(f64::NEG_INFINITY, f64::max),
+        wall_s: learners.iter().map(|l| l.wall_s).fold(0.0, f64::max),
+        // Both learners step in the same wall time: their rates add up.
+        steps_per_sec: learners.iter().map(|l| l.steps_per_sec).sum::<f64>(),
+        learners,
     }
 }
 
-const STATE_PREFIX: &str = "distill_opt";
+pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
+    std::fs::create_dir_all(&opts.out)?;
+    selftransfer_policy::io::write_atomic(&opts.out.join("config.toml"), cfg.to_toml().as_bytes())?;
+    let configs = [learner_config(cfg, 0), learner_config(cfg, 1)];
+    let mut trainers = Vec::new();
+    for (k, c) in configs.iter().enumerate() {
+        trainers.push(Trainer::open(
+            c,
+            &RunOptions {
+                out: opts.out.join(format!("learner-{k}")),
+                resume: opts.resume,
+                progress: false,
+            },
+        )?);
+    }
+    let budgets = [configs[0].steps, configs[1].steps];
+    // The combined log, rebuilt from the learners' own (already cut back on resume).
+    let merged_path = opts.out.join("metrics.csv");
+    let rows = |k: usize| read_rows::<EpisodeRow>(&trainers[k].out.join("metrics.csv"));
+    let merged = merge([rows(0)?, rows(1)?], budgets);
+    let mut combined = rewrite_combined(&merged_path, &merged)?;
+    let mut episodes = merged.len() as u64;
+
+    let mut workers = [Worker::new(&trainers[0])?, Worker::new(&trainers[1])?];
+    let bar = steps_bar(cfg.steps, opts.progress);
+    let steps = |t: &[Trainer]| t.iter().map(|t| t.learner.counters.env_steps).sum::<u64>();
+    bar.set_position(steps(&trainers));
+    while trainers.iter().any(|t| !t.done()) {
+        for k in 0..2 {
+            if trainers[k].done() {
+                continue;
+            }
+            let updates_before = trainers[k].learner.counters.updates;
+            let ended = workers[k].step(&mut trainers[k])?;
+            let (first, second) = trainers.split_at_mut(1);
+            let (me, partner) = if k == 0 {
+                (&mut first[0], &mut second[0])
+            } else {
+                (&mut second[0], &mut first[0])
+            };
+            for _ in updates_before..me.learner.counters.updates {
+                let batch = TeacherBatch::sample(
+                    &mut partner.learner,
+                    cfg.dpd.batch_size,
+                    &mut me.learner.rng,
+                );
+                if let Some(batch) = batch {
+                    me.learner.distill(&batch);
+                }
+            }
+            if let Some((episode_return, length)) = ended {
+                let own_step = me.learner.counters.env_steps;
+                let partner_steps = partner.learner.counters.env_steps;
+                combined.write(&EpisodeRow {
+                    episode: episodes,
+                    step: own_step + partner_steps,
+                    episode_return,
+                    length,
+                    wall_s: me.wall_s(),
+                    advisor_share: 0.0,
+                    mean_accepted_index: None,
+                    advisor_version: 0,
+                    learner: k as u32,
+                })?;
+                episodes += 1;
+                bar.set_message(format!(
+                    "ep {episodes} | learner {k} return {episode_return:.1} | last 10: {:.1} / {:.1}",
+                    trainers[0].last_mean_return(10),
+                    trainers[1].last_mean_return(10),
+                ));
+            }
+            bar.set_position(steps(&trainers));
+        }
+    }
+    bar.finish();
+    drop(combined);
+    let learners = vec![trainers[0].finish()?, trainers[1].finish()?];
+    plot_run(
+        &opts.out,
+        &format!("{} / dpd (both learners) / seed {}", cfg.env, cfg.seed),
+    )?;
+    Ok(combine(learners))
+}
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::SacConfig;
-    use selftransfer_policy::ActionScale;
-    use tch::Device;
+
+    fn row(step: u64, ret: f64) -> EpisodeRow {
+        EpisodeRow {
+            episode: 0,
+            step,
+            episode_return: ret,
+            length: 1,
+            wall_s: 0.0,
+            advisor_share: 0.0,
+            mean_accepted_index: None,
+            advisor_version: 0,
+            learner: 0,
+        }
+    }
 
     #[test]
-    fn weights_by_hand() {
-        // xi = 0, ln 2, -10, 10 with beta = 1: exp = 1, 2, 4.5e-5 -> 0.01, 22026 -> 100;
-        // mean = 103.01 / 4 = 25.7525.
-        let qt = Tensor::from_slice(&[0.0f32, std::f32::consts::LN_2, -10.0, 10.0]);
-        let w = distillation_weights(&qt, &Tensor::zeros([4], (Kind::Float, Device::Cpu)), 1.0);
-        let w: Vec<f32> = Vec::try_from(&w).unwrap();
-        let mean = (1.0 + 2.0 + 0.01 + 100.0) / 4.0;
-        for (got, want) in w
+    fn the_cluster_timeline_follows_wall_time() {
+        let at = |step, wall_s| EpisodeRow {
+            wall_s,
+            ..row(step, 0.0)
+        };
+        // Learner 0 ends episodes at steps 5 and 9 (wall 1.0, 3.0), learner 1 at 4 and 8
+        // (wall 2.0, 4.0): 0@5 -> 5 (partner has none), 1@4 -> 4+5 = 9, 0@9 -> 9+4 = 13,
+        // 1@8 -> 8+9 = 17.
+        let m = merge_by_wall([vec![at(5, 1.0), at(9, 3.0)], vec![at(4, 2.0), at(8, 4.0)]]);
+        let got: Vec<_> = m.iter().map(|r| (r.episode, r.learner, r.step)).collect();
+        assert_eq!(got, [(0, 0, 5), (1, 1, 9), (2, 0, 13), (3, 1, 17)]);
+    }
+
+    #[test]
+    fn merged_timeline_counts_both_learners() {
+        // Learner 0 ends episodes at its steps 3 and 10, learner 1 at 4 and 6; budgets 10, 6.
+        // Combined steps: 0@3 -> 3+2 = 5, 0@10 -> 10+6 = 16 (partner done), 1@4 -> 4+4 = 8,
+        // 1@6 -> 6+6 = 12.
+        let m = merge(
+            [
+                vec![row(3, 1.0), row(10, 2.0)],
+                vec![row(4, 3.0), row(6, 4.0)],
+            ],
+            [10, 6],
+        );
+        let got: Vec<_> = m
             .iter()
-            .zip([1.0 / mean, 2.0 / mean, 0.01 / mean, 100.0 / mean])
-        {
-            assert!((f64::from(*got) - want).abs() < 1e-5, "{got} vs {want}");
-        }
-        // beta scales the advantage: beta = 0.5 at xi = 2 ln 2 gives exp(ln 2) = 2.
-        let qt = Tensor::from_slice(&[2.0 * std::f32::consts::LN_2, 0.0]);
-        let w: Vec<f32> = Vec::try_from(distillation_weights(
-            &qt,
-            &Tensor::zeros([2], (Kind::Float, Device::Cpu)),
-            0.5,
-        ))
-        .unwrap();
-        assert!((w[0] - 2.0 / 1.5).abs() < 1e-5 && (w[1] - 1.0 / 1.5).abs() < 1e-5);
+            .map(|r| (r.episode, r.step, r.learner, r.episode_return))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (0, 5, 0, 1.0),
+                (1, 8, 1, 3.0),
+                (2, 12, 1, 4.0),
+                (3, 16, 0, 2.0)
+            ]
+        );
     }
 
     #[test]
-    fn loss_by_hand() {
-        // Two states, 2-D actions: squared errors 0.25 + 0 = 0.25 and 0.01 + 0.04 = 0.05;
-        // weights 1.5 and 0.5: L = (1.5 * 0.25 + 0.5 * 0.05) / 2 = 0.2.
-        let a_s = Tensor::from_slice(&[0.5f32, 0.0, 0.1, -0.2]).view([2, 2]);
-        let a_t = Tensor::from_slice(&[0.0f32, 0.0, 0.2, 0.0]).view([2, 2]);
-        let w = Tensor::from_slice(&[1.5f32, 0.5]);
-        let l = distillation_loss(&a_s, &a_t, &w).double_value(&[]);
-        assert!((l - 0.2).abs() < 1e-6, "{l}");
-    }
-
-    #[test]
-    fn wire_rows_round_trip_and_bad_rows_are_refused() {
-        let teacher = sac(3);
-        let obs = Tensor::from_slice(&[0.1f32, -0.2, 0.3, 1.0, 0.0, -1.0]).reshape([2, 3]);
-        let batch = TeacherBatch::label(&teacher, obs);
-        let (o, a, q) = batch.to_rows();
-        assert_eq!((o.len(), a.len(), q.len()), (6, 4, 2));
-        let back = TeacherBatch::from_rows(&o, &a, &q, 3, 2, Device::Cpu).unwrap();
-        assert!(back.obs.equal(&batch.obs) && back.action.equal(&batch.action));
-        assert!(back.q.equal(&batch.q));
-        let err = |o: &[f32], a: &[f32], q: &[f32]| {
-            TeacherBatch::from_rows(o, a, q, 3, 2, Device::Cpu)
-                .err()
-                .unwrap()
-        };
-        assert!(err(&o[..5], &a, &q).contains("2 x 3"));
-        assert!(err(&o, &a, &[]).contains("empty"));
-        let mut nan = o.clone();
-        nan[4] = f32::NAN;
-        assert!(err(&nan, &a, &q).contains("NaN"));
-        assert!(err(&o, &[0.0, 2.0, 0.0, 0.0], &q).contains("[-1, 1]"));
-    }
-
-    fn sac(seed: u64) -> Sac {
-        let cfg = SacConfig {
-            hidden: vec![16, 16],
-            ..SacConfig::default()
-        };
-        Sac::new(
-            cfg,
-            3,
-            ActionScale::new(vec![-2.0, -1.0], vec![2.0, 1.0]),
-            seed,
-            Device::Cpu,
+    fn learners_split_the_budget_with_their_own_seeds() {
+        let args = <crate::config::TrainArgs as clap::FromArgMatches>::from_arg_matches(
+            &<crate::config::TrainArgs as clap::Args>::augment_args(clap::Command::new("t"))
+                .get_matches_from([
+                    "t", "--env", "pendulum", "--method", "dpd", "--steps", "101",
+                ]),
         )
+        .unwrap();
+        let cfg = TrainConfig::resolve(&args).unwrap();
+        let (a, b) = (learner_config(&cfg, 0), learner_config(&cfg, 1));
+        assert_eq!((a.steps, b.steps), (51, 50));
+        assert_ne!(a.seed, b.seed);
     }
 
     #[test]
-    fn a_step_moves_only_the_students_actor_toward_the_teacher() {
-        let (mut student, teacher) = (sac(1), sac(2));
-        let mut d = Distiller::new(DpdConfig::default(), &student);
-        let obs = tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)));
-        let snapshot = |s: &Sac| {
-            (
-                s.actor.params.flat.copy(),
-                s.critic.params.flat.copy(),
-                s.critic_target.params.flat.copy(),
-            )
+    fn each_learner_keeps_only_its_own_transitions() {
+        let dir = tempfile::tempdir().unwrap();
+        let args = <crate::config::TrainArgs as clap::FromArgMatches>::from_arg_matches(
+            &<crate::config::TrainArgs as clap::Args>::augment_args(clap::Command::new("t"))
+                .get_matches_from([
+                    "t",
+                    "--env",
+                    "pendulum",
+                    "--method",
+                    "dpd",
+                    "--steps",
+                    "400",
+                    "--hidden",
+                    "16,16",
+                    "--dpd-batch-size",
+                    "32",
+                    "--threads",
+                    "1",
+                ]),
+        )
+        .unwrap();
+        let cfg = TrainConfig::resolve(&args).unwrap();
+        let opts = RunOptions {
+            out: dir.path().to_owned(),
+            resume: false,
+            progress: false,
         };
-        let (t_actor, t_critic, t_target) = snapshot(&teacher);
-        let (s_actor0, s_critic0, _) = snapshot(&student);
-        let gap = |s: &Sac| {
-            tch::no_grad(|| {
-                (s.actor.forward(&obs).0.tanh() - teacher.actor.forward(&obs).0.tanh())
-                    .square()
-                    .mean(Kind::Float)
-                    .double_value(&[])
-            })
-        };
-        let before = gap(&student);
-        for _ in 0..50 {
-            d.step(
-                &mut student,
-                &TeacherBatch::label(&teacher, obs.shallow_clone()),
+        let summary = run(&cfg, &opts).unwrap();
+        assert_eq!(summary.env_steps, 400);
+        let rows = |k: u32| {
+            let c = learner_config(&cfg, k);
+            let spec = selftransfer_envs::make("pendulum").unwrap().spec().clone();
+            let scale = selftransfer_policy::ActionScale::new(
+                spec.action_space.low.clone(),
+                spec.action_space.high.clone(),
             );
-        }
-        let after = gap(&student);
-        assert!(after < 0.5 * before, "gap {before} -> {after}");
-        // The teacher is untouched, and so is the student's critic.
-        let (a, c, t) = snapshot(&teacher);
-        assert!(a.equal(&t_actor) && c.equal(&t_critic) && t.equal(&t_target));
-        assert!(student.critic.params.flat.equal(&s_critic0));
-        assert!(!student.actor.params.flat.equal(&s_actor0));
+            let mut l =
+                selftransfer_sac::Learner::new(c.sac.clone(), 3, scale, c.seed, tch::Device::Cpu);
+            let ckpt = selftransfer_sac::checkpoint::latest(
+                &dir.path().join(format!("learner-{k}/checkpoints")),
+            )
+            .unwrap();
+            selftransfer_sac::checkpoint::load(&ckpt, &mut l).unwrap();
+            assert_eq!(l.counters.env_steps, 200);
+            (0..l.replay.len())
+                .map(|i| {
+                    l.replay
+                        .get(i)
+                        .obs
+                        .iter()
+                        .map(|x| x.to_bits())
+                        .collect::<Vec<u32>>()
+                })
+                .collect::<std::collections::HashSet<_>>()
+        };
+        let (a, b) = (rows(0), rows(1));
+        assert_eq!(
+            (a.len(), b.len()),
+            (200, 200),
+            "200 distinct own states each"
+        );
+        assert!(
+            a.is_disjoint(&b),
+            "no transition of one learner in the other's replay"
+        );
     }
 }

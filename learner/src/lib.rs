@@ -1,25 +1,17 @@
-//! The central learner: Soft Actor-Critic (Haarnoja et al. 2018, arXiv 1812.05905), its replay
-//! buffer, the rate at which it updates per inserted transition, and checkpoints.
-//!
-//! It never steps environments: transitions come in through [`Learner::insert`], from the
-//! embedded training loop or from rollout workers over gRPC.
+//! The central learner. [`run::Trainer`] is the learner side of every run, built once from a
+//! [`config::TrainConfig`]: the SAC learner ([`selftransfer_sac`]), the advisor, the
+//! Self-Transfer schedule, the run folder ([`files`], [`tensorboard`]) and checkpoints. The
+//! embedded run ([`train`]) and Dual Policy Distillation's two learners ([`dpd`]) drive it in
+//! one process; the learner gRPC service ([`service`]) drives it with transitions from
+//! rollout workers; [`cluster`] starts advisor, learner and actor processes for one run on
+//! one machine.
 
-mod adam;
-pub mod checkpoint;
-mod config;
-mod critic;
+pub mod client;
+pub mod cluster;
+pub mod config;
 pub mod dpd;
-mod grads;
-mod learner;
-mod replay;
-mod sac;
-mod self_transfer;
-
-pub use adam::Adam;
-pub use config::{Backward, Preset, SacConfig};
-pub use critic::TwinCritic;
-pub use dpd::{DistillStats, Distiller, DpdConfig, TeacherBatch};
-pub use learner::{Counters, Learner};
-pub use replay::{Batch, ReplayBuffer, Transition};
-pub use sac::{Sac, UpdateStats};
-pub use self_transfer::{ReplayOnReset, SelfTransferConfig, generation_seed};
+pub mod files;
+pub mod run;
+pub mod service;
+pub mod tensorboard;
+pub mod train;

@@ -8,7 +8,9 @@
 //! palette built from the few colours the renderer uses (and their anti-aliasing blends), so
 //! every frame maps pixels by a table lookup and files stay small; each frame after the first
 //! only stores the rectangle that changed. [`EpisodeRecorder`] ties both to an episode.
+//! [`chart`] draws learning curves and the paper's figures (plotters).
 
+pub mod chart;
 mod draw;
 mod encode;
 

@@ -141,6 +141,32 @@ impl Drop for KillOnDrop {
     }
 }
 
+/// `selftransfer advisor` for Pendulum listening on `listen` (`127.0.0.1:0` for any port), its
+/// admin token in `token_file`, with `extra` flags.
+pub fn start_pendulum_advisor(listen: &str, token_file: &Path, extra: &[&str]) -> Service {
+    let mut args = vec![
+        "advisor",
+        "--listen",
+        listen,
+        "--env",
+        "pendulum",
+        "--admin-token-file",
+        token_file.to_str().expect("a UTF-8 path"),
+    ];
+    args.extend_from_slice(extra);
+    Service::start(&args)
+}
+
+/// Sends `kill -SIG` to process `pid` (`STOP`, `CONT`, ...).
+pub fn signal(pid: u32, sig: &str) {
+    let ok = Command::new("kill")
+        .args([&format!("-{sig}"), &pid.to_string()])
+        .status()
+        .expect("running kill")
+        .success();
+    assert!(ok, "kill -{sig} {pid}");
+}
+
 /// A free loopback port (for a service whose address another must know before it starts).
 ///
 /// Taken below Linux's ephemeral range (32768-60999 by default), which the kernel hands out to

@@ -24,17 +24,7 @@ async fn client(service: &Service) -> AdvisorServiceClient<Channel> {
 fn start_advisor(dir: &Path, extra: &[&str]) -> Service {
     let token_file = dir.join("admin.token");
     std::fs::write(&token_file, format!("{TOKEN}\n")).unwrap();
-    let mut args = vec![
-        "advisor",
-        "--listen",
-        "127.0.0.1:0",
-        "--env",
-        "pendulum",
-        "--admin-token-file",
-        token_file.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    Service::start(&args)
+    selftransfer_e2e::start_pendulum_advisor("127.0.0.1:0", &token_file, extra)
 }
 
 /// Pendulum: 3-dimensional observations, 1-dimensional actions.
@@ -100,6 +90,7 @@ async fn answers_every_rpc_and_queries_are_reproducible() {
     assert_eq!(info.env.unwrap().name, "pendulum");
     assert_eq!(info.methods.len(), 4);
     assert_eq!(info.default_candidates, 4096);
+    assert_eq!(info.max_candidates_per_request, 4096 * 4096);
 
     let sampled = pb::IntersectionMethod::Sampled;
     let a = c
@@ -831,7 +822,10 @@ async fn hostile_input_gets_a_clear_error_and_never_a_nan() {
         Err(e) => assert_eq!(e.code(), Code::InvalidArgument, "{e:?}"),
     }
 
-    // One request's work is capped: 4,096 states at N = 65,536 is refused at once.
+    // One request's work is capped (Info reports the cap): 4,096 states at N = 65,536 is
+    // refused at once.
+    let cap = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    assert_eq!(cap.max_candidates_per_request, 16_777_216);
     let mut q = query(4096, pb::IntersectionMethod::Sampled, Some(1));
     q.candidates = Some(65_536);
     let e = c.intersect(q).await.unwrap_err();

@@ -1,6 +1,7 @@
 //! The distributed system end to end: real `selftransfer advisor`, `learner` and `actor`
 //! processes on loopback ports. Actors are killed with SIGKILL, the advisor is stopped and
-//! restarted, the learner is killed and resumed from its checkpoint.
+//! restarted, the learner is killed and resumed from its checkpoint. Peers that hang (SIGSTOP)
+//! are tests/tests/hangs.rs.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -12,15 +13,7 @@ use selftransfer_proto::v1::learner_service_client::LearnerServiceClient;
 use tonic::Code;
 
 fn advisor(port: u16, token: &Path) -> Service {
-    Service::start(&[
-        "advisor",
-        "--listen",
-        &format!("127.0.0.1:{port}"),
-        "--env",
-        "pendulum",
-        "--admin-token-file",
-        token.to_str().unwrap(),
-    ])
+    selftransfer_e2e::start_pendulum_advisor(&format!("127.0.0.1:{port}"), token, &[])
 }
 
 /// Steps of the first learner: far more than the test's phases take on any machine, so the run
@@ -117,21 +110,6 @@ async fn wait_for(
     done: impl Fn(&pb::StatusResponse) -> bool,
 ) -> pb::StatusResponse {
     selftransfer_e2e::wait_for_status(port, what, Duration::from_secs(120), done).await
-}
-
-/// Sends `kill -SIG` to a service.
-fn signal(service: &Service, sig: &str) {
-    kill(service.child.id(), sig);
-}
-
-fn kill(pid: u32, sig: &str) {
-    let pid = pid.to_string();
-    let ok = std::process::Command::new("kill")
-        .args([&format!("-{sig}"), &pid])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok, "kill -{sig} {pid}");
 }
 
 async fn advisor_version(port: u16) -> Option<u64> {
@@ -254,41 +232,6 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     })
     .await;
 
-    // An actor hangs (SIGSTOP: its connection stays open, nothing comes): the learner times it
-    // out and drops only its unfinished episode, a replacement registers at once, and the hung
-    // actor, continued, finds its run id gone and registers again.
-    let before = status(learner_port).await.unwrap();
-    kill(a3.0.id(), "STOP");
-    let hung = wait_for(learner_port, "the hung actor's time-out", |s| {
-        s.live_actors == 1
-    })
-    .await;
-    // One env: at most one unfinished (200-step) episode is dropped.
-    assert!(
-        hung.dropped_transitions - before.dropped_transitions < 200,
-        "{before:?} -> {hung:?}"
-    );
-    let mut a4 = actor(learner_port, advisor_port, "1", "a4");
-    wait_for(learner_port, "the replacement", |s| s.live_actors == 2).await;
-    kill(a3.0.id(), "CONT");
-    let back = wait_for(learner_port, "the continued actor", |s| s.live_actors == 3).await;
-    assert!(back.env_steps > hung.env_steps, "{back:?}");
-
-    // The learner hangs (SIGSTOP) for twice the actor time-out: continued, it times no actor
-    // out for the time it could not listen, drops nothing, and the actors' batches go on.
-    signal(&learner_service, "STOP");
-    tokio::time::sleep(Duration::from_secs(4)).await;
-    signal(&learner_service, "CONT");
-    let after = wait_for(learner_port, "steps after the learner's hang", |s| {
-        s.env_steps > back.env_steps + 50
-    })
-    .await;
-    assert_eq!(after.live_actors, 3, "{back:?} -> {after:?}");
-    assert_eq!(
-        after.dropped_transitions, back.dropped_transitions,
-        "{after:?}"
-    );
-
     // The advisor goes away: actors act alone and count it; it comes back (empty, version 0)
     // and the learner loads the current advisor into it again.
     advisor_service.kill();
@@ -297,7 +240,7 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         s.fallback_steps > before
     })
     .await;
-    let advisor_again = advisor(advisor_port, &token);
+    let _advisor_again = advisor(advisor_port, &token);
     let start = Instant::now();
     while advisor_version(advisor_port).await != Some(1) {
         assert!(
@@ -306,38 +249,6 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-
-    // The advisor hangs (SIGSTOP: its connections stay open, nothing answers, as after a host
-    // crash or a partition): the actors act alone on the advisor's deadline and count it, and
-    // are advised again soon after it resumes.
-    let advised = |metrics: &str| -> u64 {
-        let text = selftransfer_e2e::http_get(metrics, "/metrics");
-        text.lines()
-            .find_map(|l| l.strip_prefix("selftransfer_actor_advised_steps_total "))
-            .and_then(|v| v.trim().parse::<f64>().ok())
-            .unwrap_or_else(|| panic!("{text}")) as u64
-    };
-    wait_for(learner_port, "advice after the advisor's return", |_| {
-        advised(&actor_metrics) > 0
-    })
-    .await;
-    signal(&advisor_again, "STOP");
-    let before = status(learner_port).await.unwrap();
-    let hung = wait_for(learner_port, "steps while the advisor hangs", |s| {
-        s.fallback_steps > before.fallback_steps + 20 && s.env_steps > before.env_steps + 50
-    })
-    .await;
-    signal(&advisor_again, "CONT");
-    let resumed_at = (Instant::now(), advised(&actor_metrics));
-    wait_for(learner_port, "advice after the advisor resumed", |_| {
-        advised(&actor_metrics) > resumed_at.1
-    })
-    .await;
-    eprintln!(
-        "advisor hang: {} fallback steps; advised again {:.1} s after SIGCONT",
-        hung.fallback_steps - before.fallback_steps,
-        resumed_at.0.elapsed().as_secs_f64()
-    );
 
     // The learner dies and resumes from its latest checkpoint: counters and the advisor
     // version continue; the actors register again by themselves.
@@ -394,7 +305,6 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
     assert!(out.join("learning_curve.png").is_file());
     a1.kill();
     a3.kill();
-    a4.kill();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -318,15 +318,7 @@ fn every_advisor_rpc_answers_random_input_with_documented_codes() {
     let dir = tempfile::tempdir().unwrap();
     let token = dir.path().join("admin.token");
     std::fs::write(&token, "admin-secret").unwrap();
-    let service = Service::start(&[
-        "advisor",
-        "--listen",
-        "127.0.0.1:0",
-        "--env",
-        "pendulum",
-        "--admin-token-file",
-        token.to_str().unwrap(),
-    ]);
+    let service = selftransfer_e2e::start_pendulum_advisor("127.0.0.1:0", &token, &[]);
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let channel = runtime
         .block_on(Channel::from_shared(service.url()).unwrap().connect())

@@ -63,6 +63,7 @@ class Info:
     default_candidates: int
     max_candidates: int
     max_states_per_request: int
+    max_candidates_per_request: int
 
 
 @dataclass
@@ -133,6 +134,7 @@ class AdvisorClient:
             default_candidates=r.default_candidates,
             max_candidates=r.max_candidates,
             max_states_per_request=r.max_states_per_request,
+            max_candidates_per_request=r.max_candidates_per_request,
         )
         return self._info
 

@@ -43,101 +43,22 @@ fn normalized(v: [f32; 3]) -> [f32; 3] {
     [v[0] / n, v[1] / n, v[2] / n]
 }
 
+/// The fixed upper legs' mass pieces have this inertia (spec §5).
+const UPPER_LEG_INERTIA: [f32; 3] = [0.16394, 0.16394, 0.25270];
+
 pub(super) fn robot() -> Robot {
-    let upper_leg_inertia = [0.16394, 0.16394, 0.25270];
-    let mut torso = Link {
-        parent: 0,
-        hinge: None,
-        mass: vec![MassPiece {
-            mass: 65.4498,
-            com: TORSO,
-            inertia: [1.63625; 3],
-        }],
-        shapes: vec![Shape::Sphere {
-            center: TORSO,
-            radius: 0.25,
-        }],
-    };
+    let mut torso = sphere_torso();
     let mut links = Vec::new();
     let mut parts = vec![PartPoint {
         link: 0,
         point: TORSO,
     }];
     for (leg, (signs, ankle_axis, ankle_range)) in LEGS.into_iter().enumerate() {
-        // The fixed upper leg, welded to the torso.
-        torso.mass.push(MassPiece {
-            mass: 7.8316,
-            com: along(signs, 0.1),
-            inertia: upper_leg_inertia,
-        });
-        torso.shapes.push(Shape::Capsule {
-            a: along(signs, 0.0),
-            b: along(signs, 0.2),
-            radius: RADIUS,
-        });
+        weld_upper_leg(&mut torso, signs);
         let aux = 1 + 2 * leg;
-        links.push(Link {
-            parent: 0,
-            hinge: Some(Hinge {
-                anchor: along(signs, 0.2),
-                axis: [0.0, 0.0, 1.0],
-                range: HIP_RANGE,
-                max_torque: MAX_TORQUE,
-            }),
-            mass: vec![MassPiece {
-                mass: 7.8316,
-                com: along(signs, 0.3),
-                inertia: upper_leg_inertia,
-            }],
-            shapes: vec![Shape::Capsule {
-                a: along(signs, 0.2),
-                b: along(signs, 0.4),
-                radius: RADIUS,
-            }],
-        });
-        links.push(Link {
-            parent: aux,
-            hinge: Some(Hinge {
-                anchor: along(signs, 0.4),
-                axis: normalized(ankle_axis),
-                // Excludes 0: every ankle starts past its limit (spec §5, §6.3).
-                range: ankle_range,
-                max_torque: MAX_TORQUE * ANKLE_TORQUE_FACTOR,
-            }),
-            mass: vec![MassPiece {
-                mass: 13.5184,
-                com: along(signs, 0.6),
-                inertia: [0.52632, 0.52632, 0.92286],
-            }],
-            shapes: vec![Shape::Capsule {
-                a: along(signs, 0.4),
-                b: along(signs, 0.8),
-                radius: RADIUS,
-            }],
-        });
-        // <leg>_leg, hip helper, aux, ankle helper, foot (spec §5).
-        parts.extend([
-            PartPoint {
-                link: 0,
-                point: along(signs, 0.1),
-            },
-            PartPoint {
-                link: aux,
-                point: along(signs, 0.2),
-            },
-            PartPoint {
-                link: aux,
-                point: along(signs, 0.3),
-            },
-            PartPoint {
-                link: aux + 1,
-                point: along(signs, 0.4),
-            },
-            PartPoint {
-                link: aux + 1,
-                point: along(signs, 0.6),
-            },
-        ]);
+        links.push(hip_link(signs));
+        links.push(ankle_link(aux, signs, ankle_axis, ankle_range));
+        parts.extend(leg_parts(aux, signs));
     }
     links.insert(0, torso);
     Robot {
@@ -151,6 +72,110 @@ pub(super) fn robot() -> Robot {
         alive: AliveRule::Height { min_z: 0.26 },
         terminates: true,
     }
+}
+
+/// The torso sphere alone (the upper legs are welded on leg by leg).
+fn sphere_torso() -> Link {
+    Link {
+        parent: 0,
+        hinge: None,
+        mass: vec![MassPiece {
+            mass: 65.4498,
+            com: TORSO,
+            inertia: [1.63625; 3],
+        }],
+        shapes: vec![Shape::Sphere {
+            center: TORSO,
+            radius: 0.25,
+        }],
+    }
+}
+
+/// The fixed upper leg, welded to the torso.
+fn weld_upper_leg(torso: &mut Link, signs: [f32; 2]) {
+    torso.mass.push(MassPiece {
+        mass: 7.8316,
+        com: along(signs, 0.1),
+        inertia: UPPER_LEG_INERTIA,
+    });
+    torso.shapes.push(Shape::Capsule {
+        a: along(signs, 0.0),
+        b: along(signs, 0.2),
+        radius: RADIUS,
+    });
+}
+
+/// The leg's aux link, on the hip hinge about +z.
+fn hip_link(signs: [f32; 2]) -> Link {
+    Link {
+        parent: 0,
+        hinge: Some(Hinge {
+            anchor: along(signs, 0.2),
+            axis: [0.0, 0.0, 1.0],
+            range: HIP_RANGE,
+            max_torque: MAX_TORQUE,
+        }),
+        mass: vec![MassPiece {
+            mass: 7.8316,
+            com: along(signs, 0.3),
+            inertia: UPPER_LEG_INERTIA,
+        }],
+        shapes: vec![Shape::Capsule {
+            a: along(signs, 0.2),
+            b: along(signs, 0.4),
+            radius: RADIUS,
+        }],
+    }
+}
+
+/// The leg's foot link, on the ankle hinge below link `aux`.
+fn ankle_link(aux: usize, signs: [f32; 2], ankle_axis: [f32; 3], ankle_range: [f32; 2]) -> Link {
+    Link {
+        parent: aux,
+        hinge: Some(Hinge {
+            anchor: along(signs, 0.4),
+            axis: normalized(ankle_axis),
+            // Excludes 0: every ankle starts past its limit (spec §5, §6.3).
+            range: ankle_range,
+            max_torque: MAX_TORQUE * ANKLE_TORQUE_FACTOR,
+        }),
+        mass: vec![MassPiece {
+            mass: 13.5184,
+            com: along(signs, 0.6),
+            inertia: [0.52632, 0.52632, 0.92286],
+        }],
+        shapes: vec![Shape::Capsule {
+            a: along(signs, 0.4),
+            b: along(signs, 0.8),
+            radius: RADIUS,
+        }],
+    }
+}
+
+/// <leg>_leg, hip helper, aux, ankle helper, foot (spec §5).
+fn leg_parts(aux: usize, signs: [f32; 2]) -> [PartPoint; 5] {
+    [
+        PartPoint {
+            link: 0,
+            point: along(signs, 0.1),
+        },
+        PartPoint {
+            link: aux,
+            point: along(signs, 0.2),
+        },
+        PartPoint {
+            link: aux,
+            point: along(signs, 0.3),
+        },
+        PartPoint {
+            link: aux + 1,
+            point: along(signs, 0.4),
+        },
+        PartPoint {
+            link: aux + 1,
+            point: along(signs, 0.6),
+        },
+    ]
 }
 
 /// AntBulletEnv-v0 without its time limit: obs 28, act 8.

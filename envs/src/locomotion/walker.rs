@@ -9,12 +9,16 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::EulerRot;
-use rapier3d::na::Unit;
 use rapier3d::prelude::*;
 
 use super::reward::{self, RewardTerms};
-use super::robot::{Robot, Root, Shape};
-use crate::{BoxSpace, Env, EnvSpec, Primitive, Scene, StepOutcome};
+use super::robot::{Robot, Root};
+use crate::{BoxSpace, Env, EnvSpec, Scene, StepOutcome};
+
+mod build;
+mod scene;
+
+use build::{Built, build_world};
 
 /// Gravity, m/s² along −z (spec §1.1).
 pub const GRAVITY: f32 = 9.8;
@@ -39,9 +43,6 @@ pub const LIMIT_RESTORE_DEPTH: f32 = 0.04;
 /// pybullet's error reduction per 0.0165/4 s sub-step for shallow limit violations (spec §6.3).
 pub const LIMIT_RESTORE_ERP: f32 = 0.2;
 const PYBULLET_SUBSTEP: f32 = CONTROL_DT / 4.0;
-
-const ROBOT_GROUP: Group = Group::GROUP_1;
-const GROUND_GROUP: Group = Group::GROUP_2;
 
 /// Every container rapier steps, cloned as a whole to reset (rapier notes §7).
 #[derive(Clone)]
@@ -499,182 +500,6 @@ fn hinge_angle(mb: &Multibody, link_id: usize) -> f32 {
     mb.link(link_id).unwrap().joint().coords()[3]
 }
 
-struct Built {
-    world: World,
-    links: Vec<LinkBody>,
-    joints: Vec<Joint>,
-    torso_joint: MultibodyJointHandle,
-    ground: ColliderHandle,
-    contact_colliders: Vec<ColliderHandle>,
-}
-
-/// Builds the ground and the robot as one multibody in its zero pose (rapier notes §12).
-fn build_world(robot: &Robot) -> Built {
-    let mut world = World {
-        bodies: RigidBodySet::new(),
-        colliders: ColliderSet::new(),
-        impulse_joints: ImpulseJointSet::new(),
-        multibody_joints: MultibodyJointSet::new(),
-        islands: IslandManager::new(),
-        broad_phase: BroadPhaseBvh::new(),
-        narrow_phase: NarrowPhase::new(),
-        ccd_solver: CCDSolver::new(),
-        soft_bodies: SoftBodySet::default(),
-    };
-    let ground_body = world.bodies.insert(RigidBodyBuilder::fixed());
-    let ground = world.colliders.insert_with_parent(
-        ColliderBuilder::halfspace(Unit::new_unchecked(Vector::Z))
-            .friction(GROUND_FRICTION)
-            .friction_combine_rule(CoefficientCombineRule::Multiply)
-            .restitution(0.0)
-            .collision_groups(InteractionGroups::new(
-                GROUND_GROUP,
-                ROBOT_GROUP,
-                InteractionTestMode::And,
-            )),
-        ground_body,
-        &mut world.bodies,
-    );
-
-    // Every body frame sits at its link's COM with the world's axes at the zero pose, so a
-    // spec point p (world, zero pose) is p − origin in its link's frame.
-    let mut links = Vec::with_capacity(robot.links.len());
-    for link in &robot.links {
-        let world_mass = link
-            .mass
-            .iter()
-            .map(|m| MassProperties::new(m.com.into(), m.mass, m.inertia.into()))
-            .fold(MassProperties::default(), |acc, m| acc + m);
-        let origin = if world_mass.mass() > 0.0 {
-            world_mass.local_com
-        } else {
-            Vector::ZERO
-        };
-        let mass = link
-            .mass
-            .iter()
-            .map(|m| MassProperties::new(Vector::from(m.com) - origin, m.mass, m.inertia.into()))
-            .fold(MassProperties::default(), |acc, m| acc + m);
-        let local = |p: [f32; 3]| Vector::from(p) - origin;
-        let handle = world.bodies.insert(
-            RigidBodyBuilder::dynamic()
-                .translation(origin)
-                .additional_mass_properties(mass)
-                .can_sleep(false)
-                .allow_fast_rotation(true),
-        );
-        for shape in &link.shapes {
-            let builder = match *shape {
-                Shape::Capsule { a, b, radius } => {
-                    ColliderBuilder::capsule_from_endpoints(local(a), local(b), radius)
-                }
-                Shape::Sphere { center, radius } => {
-                    ColliderBuilder::ball(radius).translation(local(center))
-                }
-            };
-            world.colliders.insert_with_parent(
-                builder
-                    .density(0.0)
-                    .friction(robot.friction)
-                    .friction_combine_rule(CoefficientCombineRule::Multiply)
-                    .restitution(0.0)
-                    .collision_groups(InteractionGroups::new(
-                        ROBOT_GROUP,
-                        GROUND_GROUP,
-                        InteractionTestMode::And,
-                    )),
-                handle,
-                &mut world.bodies,
-            );
-        }
-        // Rapier would only compute the mass properties in the first step; the planar root
-        // anchor and the first observation need the COM now.
-        world.bodies[handle].recompute_mass_properties_from_colliders(&world.colliders);
-        links.push(LinkBody {
-            handle,
-            link_id: 0,
-            mass: mass.mass(),
-            inertia: mass.principal_inertia(),
-            inertia_frame: mass.principal_inertia_local_frame,
-            origin,
-        });
-    }
-
-    let torso = links[0].handle;
-    let mut torso_joint = None;
-    if robot.root == Root::Planar {
-        // The torso is the multibody's floating root, held in the x–z plane by an impulse
-        // joint (x-slide, z-slide and y-hinge about the torso COM). A fixed-based multibody
-        // root joint instead makes rapier's contact friction give way (docs/ENVIRONMENTS.md).
-        let anchor = world.bodies.insert(RigidBodyBuilder::fixed());
-        let com = world.bodies[torso].center_of_mass();
-        let planar = GenericJointBuilder::new(
-            JointAxesMask::LIN_Y | JointAxesMask::ANG_X | JointAxesMask::ANG_Z,
-        )
-        .local_anchor1(com)
-        .local_anchor2(com - links[0].origin)
-        .contacts_enabled(false);
-        world.impulse_joints.insert(anchor, torso, planar, true);
-    }
-    let mut joints = Vec::with_capacity(robot.num_joints());
-    for (i, hinge) in robot.hinges() {
-        let parent = links[robot.links[i].parent].handle;
-        let child = links[i].handle;
-        let revolute = RevoluteJointBuilder::new(Vector::from(hinge.axis).normalize())
-            .local_anchor1(Vector::from(hinge.anchor) - links[robot.links[i].parent].origin)
-            .local_anchor2(Vector::from(hinge.anchor) - links[i].origin)
-            .limits(hinge.range)
-            .softness(restoring_limit_softness(CONTROL_DT / robot.substeps as f32))
-            .contacts_enabled(false);
-        let handle = world
-            .multibody_joints
-            .insert(parent, child, revolute, true)
-            .expect("the robot is a tree");
-        let link_id = world.multibody_joints.get(handle).unwrap().1;
-        torso_joint.get_or_insert(handle);
-        joints.push(Joint {
-            child,
-            parent,
-            link_id,
-            axis: Vector::from(hinge.axis).normalize(),
-            range: hinge.range,
-            max_torque: hinge.max_torque,
-            limit_mode: LimitMode::Restoring,
-        });
-    }
-
-    // Collapse a fixed root's DoFs now (rapier does it on the first step otherwise), then
-    // remove rapier's default joint damping: pybullet's joints have none (rapier notes §2).
-    let torso_joint = torso_joint.expect("every robot has joints");
-    let (mb, _) = world.multibody_joints.get_mut(torso_joint).unwrap();
-    mb.set_self_contacts_enabled(false);
-    mb.forward_kinematics(&world.bodies, true);
-    mb.damping_mut().fill(0.0);
-    mb.armature_mut().fill(0.0);
-    mb.update_rigid_bodies(&mut world.bodies, true);
-
-    for link in &mut links {
-        link.link_id = world
-            .multibody_joints
-            .rigid_body_link(link.handle)
-            .unwrap()
-            .id;
-    }
-    let contact_colliders = robot
-        .contact_links
-        .iter()
-        .map(|&i| world.bodies[links[i].handle].colliders()[0])
-        .collect();
-    Built {
-        world,
-        links,
-        joints,
-        torso_joint,
-        ground,
-        contact_colliders,
-    }
-}
-
 impl Env for Walker {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -763,32 +588,5 @@ impl Env for Walker {
 
     fn scene(&self) -> Option<&dyn Scene> {
         Some(self)
-    }
-}
-
-impl Scene for Walker {
-    fn primitives(&self, out: &mut Vec<Primitive>) {
-        for (link, body) in self.robot.links.iter().zip(&self.links) {
-            let pose = *self.world.bodies[body.handle].position();
-            let world =
-                |p: [f32; 3]| -> [f32; 3] { (pose * (Vector::from(p) - body.origin)).into() };
-            for shape in &link.shapes {
-                out.push(match *shape {
-                    Shape::Capsule { a, b, radius } => Primitive::Capsule {
-                        a: world(a),
-                        b: world(b),
-                        radius,
-                    },
-                    Shape::Sphere { center, radius } => Primitive::Sphere {
-                        center: world(center),
-                        radius,
-                    },
-                });
-            }
-        }
-    }
-
-    fn focus(&self) -> [f32; 3] {
-        self.torso_position()
     }
 }

@@ -1,0 +1,334 @@
+//! The gradients of one SAC update, written out by hand (CPU; f32 or bf16 matrix products).
+//!
+//! Autograd records every op of the three losses and replays a backward node for each; at
+//! SAC's sizes on a CPU (batch 256, 256-wide layers) the per-op cost of that (dispatch,
+//! allocation, OpenMP fork and join on small tensors, gradient accumulation) is a large share of
+//! an update. Here the backward pass is the chain rule spelled out: the matrix products go
+//! to libtorch, the small per-action arithmetic (tanh squashing, log-probabilities, the
+//! Bellman target, the min of the twin critics) runs in plain Rust over the batch.
+//!
+//! The work splits into two chains that share nothing but the weights and `a'`: the policy
+//! chain (one actor pass over `[s; s']`, the critics at `(s, a~)`, `L_pi`'s backward through
+//! the critics' inputs to the actor's parameters) and the critic chain (the critics at `(s, a)`,
+//! the targets at `(s', a')`, `L_Q`'s backward to the critics' parameters).
+//!
+//! With `u = mean + std eps`, `y = tanh u` and
+//! `log pi = sum_k (-eps_k^2/2 - log std_k - log sqrt(2 pi) - log(1 - y_k^2))`
+//! (the z-score of `u` is `eps` for every parameter value, so it carries no gradient):
+//!
+//!   d log pi / d mean_k    = 2 y_k
+//!   d log pi / d log std_k = -1 + 2 y_k std_k eps_k
+//!
+//! and for `L_pi = mean_b [alpha log pi - min_j Q_j(s, y)]`, with `g = dQ_min/dy`,
+//!
+//!   dL_pi / d mean_k    = (alpha 2 y_k - g_k (1 - y_k^2)) / B
+//!   dL_pi / d log std_k = dL_pi / d mean_k * std_k eps_k - alpha / B
+//!
+//! (zero where `log std` was clamped). `L_Q = mean_{j,b} (Q_j(s, a) - y_b)^2` gives
+//! `dL_Q / dQ_j(s_b, a_b) = (Q_j - y_b) / B`. A test in `sac.rs` checks every gradient against
+//! autograd's.
+
+use selftransfer_policy::distribution::LOG_SQRT_2PI;
+use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
+use tch::{Kind, Tensor};
+
+use crate::Batch;
+
+/// Per-parameter gradients (in the order of each network's `FlatParams`) and the scalars the
+/// update needs.
+pub(crate) struct Gradients {
+    pub actor: Vec<Tensor>,
+    pub critic: Vec<Tensor>,
+    /// `E[log pi(a~|s)]` over the batch (the temperature's gradient).
+    pub mean_log_pi: f64,
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub q_mean: f64,
+}
+
+/// What one update's gradients depend on.
+pub(crate) struct Inputs<'a> {
+    /// Actor layers `(weight [out, in], bias [out])`, the head last.
+    pub actor: &'a [(Tensor, Tensor)],
+    /// Twin-critic layers `(weight [2, in, out], bias [2, 1, out])`, for the critics and their
+    /// targets.
+    pub critic: &'a [(Tensor, Tensor)],
+    pub target: &'a [(Tensor, Tensor)],
+    pub batch: &'a Batch,
+    /// Noise of `a~ ~ pi(.|s)` then of `a' ~ pi(.|s')`, each `[B, act_dim]` row-major.
+    pub noise: &'a [f32],
+    pub alpha: f64,
+    pub gamma: f64,
+}
+
+/// `ln(1 + e^x)` as PyTorch's softplus computes it (linear above 20).
+fn softplus(x: f32) -> f32 {
+    if x > 20.0 { x } else { x.exp().ln_1p() }
+}
+
+/// A tensor's values as f32.
+fn values(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(&t.to_kind(Kind::Float).contiguous().view([-1]))
+        .expect("a CPU tensor of floats")
+}
+
+/// Values from Rust as a `shape` tensor of `kind` (the update's precision).
+fn tensor(v: &[f32], shape: &[i64], kind: Kind) -> Tensor {
+    Tensor::from_slice(v).view(shape).to_kind(kind)
+}
+
+/// The kind of the layers' weights: the precision of the update's matrix products.
+fn kind_of(layers: &[(Tensor, Tensor)]) -> Kind {
+    layers[0].0.kind()
+}
+
+/// A gradient for the optimiser: f32 and contiguous whatever the update's precision.
+fn f32_grad(t: Tensor) -> Tensor {
+    t.to_kind(Kind::Float).contiguous()
+}
+
+/// The squashed Gaussian's samples and log-probabilities for each row of the head's output.
+struct Squashed {
+    /// `y = tanh u`, `[rows, d]`.
+    y: Vec<f32>,
+    /// `std eps`, `[rows, d]`.
+    std_eps: Vec<f32>,
+    /// Whether `log std` lies inside its clamp (the gradient passes), `[rows, d]`.
+    log_std_free: Vec<bool>,
+    /// `log pi(y)`, `[rows]`.
+    log_pi: Vec<f32>,
+}
+
+fn squash(head: &[f32], noise: &[f32], d: usize) -> Squashed {
+    let rows = noise.len() / d;
+    let mut s = Squashed {
+        y: Vec::with_capacity(rows * d),
+        std_eps: Vec::with_capacity(rows * d),
+        log_std_free: Vec::with_capacity(rows * d),
+        log_pi: Vec::with_capacity(rows),
+    };
+    for r in 0..rows {
+        let (mean, raw_log_std) = head[r * 2 * d..(r + 1) * 2 * d].split_at(d);
+        let mut log_pi = 0.0;
+        for k in 0..d {
+            let raw = raw_log_std[k];
+            let log_std = raw.clamp(LOG_STD_MIN as f32, LOG_STD_MAX as f32);
+            let eps = noise[r * d + k];
+            let std_eps = log_std.exp() * eps;
+            let u = mean[k] + std_eps;
+            // log(1 - tanh^2 u) = 2 (ln 2 - u - softplus(-2u)), finite for every u.
+            let log_det = 2.0 * (std::f32::consts::LN_2 - u - softplus(-2.0 * u));
+            log_pi += -0.5 * eps * eps - log_std - LOG_SQRT_2PI as f32 - log_det;
+            s.y.push(u.tanh());
+            s.std_eps.push(std_eps);
+            s.log_std_free
+                .push((LOG_STD_MIN as f32..=LOG_STD_MAX as f32).contains(&raw));
+        }
+        s.log_pi.push(log_pi);
+    }
+    s
+}
+
+/// An MLP forward pass keeping every layer's input: `acts[l]` is layer `l`'s input and the last
+/// entry the output (no ReLU after the last layer). `linear(h, w, b)` applies one layer.
+fn forward_keep(
+    x: Tensor,
+    layers: &[(Tensor, Tensor)],
+    linear: impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor,
+) -> Vec<Tensor> {
+    let mut acts = vec![x.to_kind(kind_of(layers))];
+    for (i, (w, b)) in layers.iter().enumerate() {
+        let z = linear(acts.last().unwrap(), w, b);
+        acts.push(if i + 1 < layers.len() { z.relu() } else { z });
+    }
+    acts
+}
+
+fn actor_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+    b.addmm(h, &w.tr())
+}
+
+fn critic_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+    b.baddbmm(h, w, 1, 1)
+}
+
+/// The gradients of one update: the policy chain, then the critic chain. (Run side by side on
+/// two threads with one libtorch thread each, they took 150-224 updates/s against 247-326 for
+/// this order with two libtorch threads, on a 2-vCPU Intel Xeon: its two cores slow each other
+/// down by a third when both multiply matrices.)
+pub(crate) fn gradients(inp: &Inputs) -> Gradients {
+    let (policy, critic) = tch::no_grad(|| {
+        let (policy, samples) = policy_chain(inp);
+        (policy, critic_chain(inp, &samples))
+    });
+    Gradients {
+        actor: policy.grads,
+        critic: critic.grads,
+        mean_log_pi: policy.mean_log_pi,
+        critic_loss: critic.loss,
+        actor_loss: policy.loss,
+        q_mean: critic.q_mean,
+    }
+}
+
+struct PolicyOut {
+    grads: Vec<Tensor>,
+    mean_log_pi: f64,
+    loss: f64,
+}
+
+/// The policy chain: the actor over `[s; s']`, the critics at `(s, a~)`, and the backward pass
+/// of `L_pi` to the actor's parameters. Also returns the squashed samples of all `2B` rows: the
+/// critic chain's target uses those of `s'` (rows `B..2B`).
+fn policy_chain(inp: &Inputs) -> (PolicyOut, Squashed) {
+    let (obs, next_obs) = (&inp.batch.obs, &inp.batch.next_obs);
+    let b = obs.size()[0] as usize;
+    let d = inp.noise.len() / (2 * b);
+    let (alpha, inv_b) = (inp.alpha as f32, 1.0 / b as f32);
+
+    let acts = forward_keep(Tensor::cat(&[obs, next_obs], 0), inp.actor, actor_linear);
+    let sq = squash(&values(acts.last().unwrap()), inp.noise, d);
+
+    // min_j Q_j(s, a~), and dL_pi/dQ_j = -1/B on the smaller critic (split evenly on a
+    // tie, as autograd's amin does).
+    let kind = kind_of(inp.actor);
+    let y_pi = Tensor::from_slice(&sq.y[..b * d]).view([b as i64, d as i64]);
+    let critic_acts = forward_keep(
+        Tensor::cat(&[obs, &y_pi], 1)
+            .unsqueeze(0)
+            .expand([2, b as i64, -1], false),
+        inp.critic,
+        critic_linear,
+    );
+    let q = values(critic_acts.last().unwrap()); // [2, B]
+    let mut dq = vec![0.0f32; 2 * b];
+    let mut loss = 0.0f64;
+    for i in 0..b {
+        let (q1, q2) = (q[i], q[b + i]);
+        let (w1, w2) = match q1.partial_cmp(&q2) {
+            Some(std::cmp::Ordering::Less) => (1.0, 0.0),
+            Some(std::cmp::Ordering::Greater) => (0.0, 1.0),
+            _ => (0.5, 0.5),
+        };
+        dq[i] = -w1 * inv_b;
+        dq[b + i] = -w2 * inv_b;
+        loss += f64::from(alpha * sq.log_pi[i] - q1.min(q2));
+    }
+
+    // dL_pi/da~ through the critics (inputs only: their weights get no gradient from L_pi),
+    // both critics summed (the min's weights are in dq).
+    let mut dz = tensor(&dq, &[2, b as i64, 1], kind);
+    for l in (1..inp.critic.len()).rev() {
+        let w = &inp.critic[l].0;
+        dz = critic_acts[l].threshold_backward(&dz.bmm(&w.transpose(1, 2)), 0.0);
+    }
+    let w0 = &inp.critic[0].0;
+    let w_action = w0.narrow(1, w0.size()[1] - d as i64, d as i64);
+    let d_action = values(&dz.bmm(&w_action.transpose(1, 2)).sum_dim_intlist(
+        [0i64].as_slice(),
+        false,
+        Kind::Float,
+    )); // [B, d]
+
+    // The actor's head, rows of s only, then its trunk.
+    let mut d_head = vec![0.0f32; b * 2 * d];
+    for i in 0..b {
+        for k in 0..d {
+            let ik = i * d + k;
+            let y = sq.y[ik];
+            let d_mean = inv_b * 2.0 * alpha * y + d_action[ik] * (1.0 - y * y);
+            d_head[i * 2 * d + k] = d_mean;
+            d_head[i * 2 * d + d + k] = if sq.log_std_free[ik] {
+                d_mean * sq.std_eps[ik] - alpha * inv_b
+            } else {
+                0.0
+            };
+        }
+    }
+    let mut dz = tensor(&d_head, &[b as i64, 2 * d as i64], kind);
+    let n_layers = inp.actor.len();
+    let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
+    for l in (0..n_layers).rev() {
+        let input = acts[l].narrow(0, 0, b as i64);
+        grads[2 * l] = f32_grad(dz.tr().mm(&input));
+        grads[2 * l + 1] = dz.sum_dim_intlist([0i64].as_slice(), false, Kind::Float);
+        if l > 0 {
+            dz = input.threshold_backward(&dz.mm(&inp.actor[l].0), 0.0);
+        }
+    }
+    let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+    let out = PolicyOut {
+        grads,
+        mean_log_pi,
+        loss: loss / b as f64,
+    };
+    (out, sq)
+}
+
+struct CriticOut {
+    grads: Vec<Tensor>,
+    loss: f64,
+    q_mean: f64,
+}
+
+/// The critic chain: the critics at `(s, a)`, the Bellman target from the policy chain's `a'`
+/// (`samples`' rows `B..2B`),
+/// and the backward pass of `L_Q` to the critics' parameters.
+fn critic_chain(inp: &Inputs, samples: &Squashed) -> CriticOut {
+    let batch = inp.batch;
+    let b = batch.reward.size()[0] as usize;
+    let d = batch.action.size()[1] as usize;
+    let (alpha, gamma) = (inp.alpha as f32, inp.gamma as f32);
+    let expand = |x: Tensor| x.unsqueeze(0).expand([2, b as i64, -1], false);
+
+    let acts = forward_keep(
+        expand(Tensor::cat(&[&batch.obs, &batch.action], 1)),
+        inp.critic,
+        critic_linear,
+    );
+    let q = values(acts.last().unwrap()); // [2, B]
+
+    // y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
+    let a_next = Tensor::from_slice(&samples.y[b * d..]).view([b as i64, d as i64]);
+    let q_next = values(
+        forward_keep(
+            expand(Tensor::cat(&[&batch.next_obs, &a_next], 1)),
+            inp.target,
+            critic_linear,
+        )
+        .last()
+        .unwrap(),
+    );
+    let (reward, done) = (values(&batch.reward), values(&batch.terminated));
+
+    // dL_Q/dQ_j(s_i, a_i) = (Q_j - y_i) / B.
+    let mut dq = vec![0.0f32; 2 * b];
+    let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
+    for i in 0..b {
+        let soft_v = q_next[i].min(q_next[b + i]) - alpha * samples.log_pi[b + i];
+        let y = reward[i] + gamma * (1.0 - done[i]) * soft_v;
+        for j in 0..2 {
+            let err = q[j * b + i] - y;
+            dq[j * b + i] = err / b as f32;
+            loss += f64::from(err * err);
+            q_sum += f64::from(q[j * b + i]);
+        }
+    }
+
+    let n_layers = inp.critic.len();
+    let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
+    let mut dz = tensor(&dq, &[2, b as i64, 1], kind_of(inp.critic));
+    for l in (0..n_layers).rev() {
+        let input = &acts[l];
+        grads[2 * l] = f32_grad(input.transpose(1, 2).bmm(&dz));
+        grads[2 * l + 1] = dz.sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+        if l > 0 {
+            dz = input.threshold_backward(&dz.bmm(&inp.critic[l].0.transpose(1, 2)), 0.0);
+        }
+    }
+    CriticOut {
+        grads,
+        loss: loss / (2 * b) as f64,
+        q_mean: q_sum / (2 * b) as f64,
+    }
+}

@@ -1,0 +1,25 @@
+//! The central learner: Soft Actor-Critic (Haarnoja et al. 2018, arXiv 1812.05905), its replay
+//! buffer, the rate at which it updates per inserted transition, and checkpoints.
+//!
+//! It never steps environments: transitions come in through [`Learner::insert`], from the
+//! embedded training loop or from rollout workers over gRPC.
+
+mod adam;
+pub mod checkpoint;
+mod config;
+mod critic;
+pub mod dpd;
+mod grads;
+mod learner;
+mod replay;
+mod sac;
+mod self_transfer;
+
+pub use adam::Adam;
+pub use config::{Backward, Preset, SacConfig};
+pub use critic::TwinCritic;
+pub use dpd::{DistillStats, Distiller, DpdConfig, TeacherBatch};
+pub use learner::{Counters, Learner};
+pub use replay::{Batch, ReplayBuffer, Transition};
+pub use sac::{Sac, UpdateStats};
+pub use self_transfer::{ReplayOnReset, SelfTransferConfig, generation_seed};
