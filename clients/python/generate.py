@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Regenerates the protobuf and gRPC modules under selftransfer/v1/ from ../../proto.
+"""Regenerates the protobuf and gRPC modules under selftransfer/v1/ from ../../proto, with type
+stubs (.pyi) for the protobuf ones.
 
     pip install grpcio-tools==1.86.0 && python generate.py [--out DIR]
 
@@ -22,7 +23,7 @@ def main() -> int:
     parser.add_argument("--out", default=HERE)
     out = parser.parse_args().out
     os.makedirs(os.path.join(out, "selftransfer", "v1"), exist_ok=True)
-    args = ["grpc_tools.protoc", f"-I{PROTO_ROOT}", f"--python_out={out}"]
+    args = ["grpc_tools.protoc", f"-I{PROTO_ROOT}", f"--python_out={out}", f"--pyi_out={out}"]
     # Only the advisor has a service; common.proto holds messages only.
     if protoc.main(args + [FILES[0]]) != 0:
         return 1
@@ -30,6 +31,7 @@ def main() -> int:
         return 1
     for pkg in ["selftransfer", "selftransfer/v1"]:
         open(os.path.join(out, pkg, "__init__.py"), "a").close()
+    open(os.path.join(out, "selftransfer", "py.typed"), "a").close()
     return 0
 
 

@@ -8,7 +8,8 @@ with Continuous Policy Intersection and executes the action that comes back. At 
 prints one JSON line: steps, return, the share of actions that came from the advisor, the mean
 accepted candidate index and the call latency.
 
-    python controller.py --addr 127.0.0.1:50051 [--steps 200] [--candidates 4096]
+    pip install ./clients/python
+    python controller.py --addr 127.0.0.1:50051 [--steps 200] [--candidates 4096] [--tls-ca ca.pem]
 
 (start an advisor with `selftransfer advisor --env pendulum --listen 127.0.0.1:50051`, or
 `--snapshot runs/p1/actor.st` to serve a trained one).
@@ -16,13 +17,13 @@ accepted candidate index and the call latency.
 import argparse
 import json
 import math
-import os
 import random
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from selftransfer_client import AdvisorClient, scale_action  # noqa: E402
+import numpy as np
+
+from selftransfer_client import AdvisorClient, scale_action
 
 
 class Pendulum:
@@ -33,8 +34,8 @@ class Pendulum:
         self.th = rng.uniform(-math.pi, math.pi)
         self.thdot = rng.uniform(-1.0, 1.0)
 
-    def obs(self):
-        return [math.cos(self.th), math.sin(self.th), self.thdot]
+    def obs(self) -> np.ndarray:
+        return np.array([math.cos(self.th), math.sin(self.th), self.thdot])
 
     def step(self, u: float) -> float:
         u = max(-2.0, min(2.0, u))
@@ -45,10 +46,10 @@ class Pendulum:
         return -cost
 
 
-def own_policy(obs):
+def own_policy(obs: np.ndarray) -> "tuple[np.ndarray, np.ndarray]":
     """Energy pumping far from the top, a PD law near it; returned as a pre-tanh mean in the
     squashed action space ([-1, 1] maps to [-2, 2] N m) and a log standard deviation."""
-    c, s, thdot = obs
+    c, s, thdot = (float(x) for x in obs)
     th = math.atan2(s, c)
     # E = thdot^2 / 2 + (3 g / 2) cos th is 15 at rest on top, and dE/dt = 3 u thdot.
     energy = 0.5 * thdot ** 2 + 15.0 * c
@@ -59,7 +60,7 @@ def own_policy(obs):
     else:
         u = 0.0
     a = max(-0.999, min(0.999, u / 2.0))
-    return [math.atanh(a)], [-1.0]
+    return np.array([math.atanh(a)]), np.array([-1.0])
 
 
 def main() -> int:
@@ -69,9 +70,10 @@ def main() -> int:
     p.add_argument("--candidates", type=int, default=4096)
     p.add_argument("--method", default="sampled")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tls-ca", help="the CA (PEM file) of an advisor that serves TLS")
     args = p.parse_args()
 
-    with AdvisorClient(args.addr) as advisor:
+    with AdvisorClient(args.addr, root_certificates=args.tls_ca) as advisor:
         info = advisor.info()
         if (info.obs_dim, info.act_dim) != (3, 1):
             print(f"the advisor serves {info.env} ({info.obs_dim}/{info.act_dim}), not pendulum",
@@ -83,15 +85,15 @@ def main() -> int:
             obs = env.obs()
             mean, log_std = own_policy(obs)
             start = time.perf_counter()
-            r = advisor.intersect([obs], [mean], [log_std], method=args.method,
+            r = advisor.intersect(obs, mean, log_std, method=args.method,
                                   candidates=args.candidates, seed=args.seed * 100_000 + t)
             latencies.append(time.perf_counter() - start)
             if r.sources[0] == "advisor":
                 from_advisor += 1
             if r.accepted_index[0] >= 0:
-                accepted.append(r.accepted_index[0])
+                accepted.append(int(r.accepted_index[0]))
             (u,) = scale_action(r.actions[0], info.action_low, info.action_high)
-            total += env.step(u)
+            total += env.step(float(u))
         latencies.sort()
         print(json.dumps({
             "env": info.env,
