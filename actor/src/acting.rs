@@ -34,6 +34,8 @@ pub enum StepAdvice {
     Advised {
         source: ActionSource,
         accepted_index: Option<u32>,
+        /// The accepted candidate was the learner's most likely of the N.
+        accepted_argmax: bool,
     },
     /// The advisor was wanted but unreachable: the learner's own sample.
     Fallback,
@@ -121,6 +123,7 @@ impl Advise for AdvisorPolicy {
                 *how = StepAdvice::Advised {
                     source: outcome.source.into(),
                     accepted_index: outcome.accepted_index,
+                    accepted_argmax: outcome.accepted_argmax,
                 };
             }
         });
@@ -392,7 +395,8 @@ mod tests {
                     s.2,
                     StepAdvice::Advised {
                         source: ActionSource::Advisor,
-                        accepted_index: Some(_)
+                        accepted_index: Some(_),
+                        ..
                     }
                 )
             })

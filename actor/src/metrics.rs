@@ -24,6 +24,7 @@ impl Default for ActorMetrics {
         let policy_version = Gauge::default();
         let advisor_latency_seconds = Histogram::new(exponential_buckets(1e-5, 2.0, 20));
         let mut registry = Registry::with_prefix("selftransfer_actor");
+        selftransfer_service::metrics::register_build_info(&mut registry);
         let counters: [(&str, &str, &Counter); 5] = [
             ("steps", "Environment steps taken", &steps),
             (

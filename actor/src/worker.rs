@@ -441,6 +441,7 @@ impl Advise for RemoteAdvisor<'_> {
             *how = StepAdvice::Advised {
                 source,
                 accepted_index,
+                accepted_argmax: reply.accepted_argmax.get(i).copied().unwrap_or(false),
             };
         }
         Ok(())

@@ -88,6 +88,7 @@ pub enum Answer {
         sources: Vec<Source>,
         accepted_index: Vec<i32>,
         examined: Vec<u32>,
+        accepted_argmax: Vec<bool>,
         version: u64,
     },
     Sample {

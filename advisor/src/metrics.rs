@@ -82,6 +82,7 @@ impl Default for Metrics {
         registry.register("swaps", "Advisor hot swaps", swaps.clone());
         let connections = selftransfer_service::Connections::default();
         connections.register(&mut registry);
+        selftransfer_service::metrics::register_build_info(&mut registry);
         Self {
             registry,
             requests,

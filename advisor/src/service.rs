@@ -141,6 +141,7 @@ impl Inner {
             sources,
             accepted_index,
             examined,
+            accepted_argmax,
             version,
         } = self.call(r.observations, query, r.seed).await?
         else {
@@ -157,6 +158,7 @@ impl Inner {
             examined,
             advisor_version: version,
             request_id: r.request_id,
+            accepted_argmax,
         })
     }
 

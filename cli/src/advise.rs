@@ -126,6 +126,7 @@ fn advise_in_process(args: &AdviseArgs, path: &std::path::Path) -> Result<()> {
             StepAdvice::Advised {
                 source,
                 accepted_index,
+                ..
             } => (
                 match source {
                     ActionSource::Advisor => "advisor",

@@ -22,10 +22,55 @@ pub struct PolicySource {
     pub zero: bool,
 }
 
+impl PolicySource {
+    /// The environment to act in: `flag` if given, else the one the checkpoint says it was
+    /// trained on.
+    pub fn env(&self, flag: Option<&str>) -> Result<String> {
+        if let Some(env) = flag {
+            return Ok(env.to_owned());
+        }
+        let Some(path) = &self.checkpoint else {
+            bail!("--env is required with --random or --zero");
+        };
+        trained_env(path).with_context(|| {
+            format!(
+                "--env is required: {} does not say which environment it was trained on",
+                path.display()
+            )
+        })
+    }
+}
+
+/// The environment a policy was trained on, where its files say: the `env` of the run's
+/// `config.toml` (for a run folder, a checkpoint folder, or an actor snapshot inside either),
+/// else a TorchScript module's metadata.
+pub fn trained_env(path: &Path) -> Result<String> {
+    for dir in path.ancestors().skip(usize::from(path.is_file())).take(3) {
+        let config = dir.join("config.toml");
+        if config.is_file() {
+            let text = std::fs::read_to_string(&config)
+                .with_context(|| format!("reading {}", config.display()))?;
+            let table: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", config.display()))?;
+            if let Some(env) = table.get("env").and_then(|v| v.as_str()) {
+                return Ok(env.to_owned());
+            }
+        }
+    }
+    if path.is_file()
+        && let Ok(Some(meta)) = selftransfer_policy::TorchScriptMetadata::read(path)
+        && let Some(env) = meta.env
+    {
+        return Ok(env);
+    }
+    bail!("no config.toml beside it and no metadata naming one")
+}
+
 #[derive(clap::Args)]
 pub struct Args {
-    #[arg(long, default_value = "pendulum")]
-    env: String,
+    /// The environment (default: the one the checkpoint's run trained on).
+    #[arg(long)]
+    env: Option<String>,
     #[command(flatten)]
     policy: PolicySource,
     #[arg(long, default_value_t = 10)]
@@ -50,7 +95,7 @@ pub fn run(a: Args) -> Result<()> {
         bail!("--episodes must be positive");
     }
     let device = parse_device(&a.device).map_err(anyhow::Error::msg)?;
-    let env = selftransfer_envs::make(&a.env)?;
+    let env = selftransfer_envs::make(&a.policy.env(a.env.as_deref())?)?;
     let actor = load_policy(a.policy.checkpoint.as_deref(), env.spec(), device)?;
     let choice = action_choice(a.policy.random, a.policy.zero, a.deterministic);
     let mut steps = a.trace.as_ref().map(|_| StepTrace::default());
@@ -127,7 +172,7 @@ impl StepTrace {
     fn record(&mut self, episode: u64, r: &StepRecord) {
         use std::fmt::Write;
         if self.csv.is_empty() {
-            self.csv.push_str("episode,t,reward");
+            self.csv.push_str("episode,t,reward,terminated,truncated");
             (0..r.obs.len()).for_each(|i| write!(self.csv, ",obs{i}").unwrap());
             (0..r.action.len()).for_each(|i| write!(self.csv, ",action{i}").unwrap());
             self.csv.push('\n');
@@ -137,7 +182,13 @@ impl StepTrace {
             _ => 0,
         };
         self.at = Some((episode, t));
-        write!(self.csv, "{episode},{t},{}", r.reward).unwrap();
+        let truncated = r.episode_end.is_some_and(|e| e.truncated);
+        write!(
+            self.csv,
+            "{episode},{t},{},{},{truncated}",
+            r.reward, r.terminated
+        )
+        .unwrap();
         for v in r.obs.iter().chain(r.action) {
             write!(self.csv, ",{v}").unwrap();
         }

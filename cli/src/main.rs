@@ -13,13 +13,12 @@ mod export;
 mod plot;
 mod probe;
 mod render;
+mod tls;
 mod train;
-
-use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use selftransfer_service::tls::{ClientTls, ServerTls, set_client_tls};
+use tls::{ClientTlsArgs, ServerTlsArgs};
 
 #[derive(Parser)]
 #[command(
@@ -30,41 +29,6 @@ use selftransfer_service::tls::{ClientTls, ServerTls, set_client_tls};
 struct Cli {
     #[command(subcommand)]
     command: Command,
-    #[command(flatten)]
-    tls: TlsArgs,
-}
-
-/// TLS on every gRPC endpoint (PEM files; each flag also reads an environment variable).
-#[derive(clap::Args)]
-struct TlsArgs {
-    /// Servers (advisor, learner): serve TLS with this certificate chain ...
-    #[arg(
-        long,
-        global = true,
-        env = "SELFTRANSFER_TLS_CERT",
-        help_heading = "TLS"
-    )]
-    tls_cert: Option<PathBuf>,
-    /// ... and this private key.
-    #[arg(
-        long,
-        global = true,
-        env = "SELFTRANSFER_TLS_KEY",
-        help_heading = "TLS"
-    )]
-    tls_key: Option<PathBuf>,
-    /// Clients (actor, learner to advisor, advise, health, status, bench advisor --addr):
-    /// connect with TLS, trusting this CA certificate.
-    #[arg(long, global = true, env = "SELFTRANSFER_TLS_CA", help_heading = "TLS")]
-    tls_ca: Option<PathBuf>,
-    /// The name to verify in the servers' certificates (default: the host dialled).
-    #[arg(
-        long,
-        global = true,
-        env = "SELFTRANSFER_TLS_DOMAIN",
-        help_heading = "TLS"
-    )]
-    tls_domain: Option<String>,
 }
 
 // `Train` carries every training flag; the enum is built once per process, so its size is moot.
@@ -88,24 +52,56 @@ enum Command {
     Experiment(experiment::Args),
     /// Serve a frozen advisor over gRPC (selftransfer.v1.AdvisorService, the standard health
     /// service and server reflection; Prometheus metrics with --metrics-listen).
-    Advisor(advisor::AdvisorArgs),
+    Advisor {
+        #[command(flatten)]
+        args: advisor::AdvisorArgs,
+        #[command(flatten)]
+        tls: ServerTlsArgs,
+    },
     /// Serve the central learner over gRPC (selftransfer.v1.LearnerService): the same learner
     /// and run folder as `train`, fed by rollout workers.
-    Learner(selftransfer_learner::service::LearnerArgs),
+    Learner {
+        #[command(flatten)]
+        args: selftransfer_learner::service::LearnerArgs,
+        #[command(flatten)]
+        tls: ServerTlsArgs,
+        #[command(flatten)]
+        client_tls: ClientTlsArgs,
+    },
     /// The distributed system on this machine for one run: an advisor service, the learner
     /// service and a pool of actor processes on loopback ports (takes `train`'s flags and
     /// leaves the same run folder, plus each process's log).
     Cluster(selftransfer_learner::cluster::ClusterArgs),
     /// A rollout worker: steps environments for a learner service, advised by an advisor
     /// service.
-    Actor(selftransfer_actor::worker::ActorArgs),
+    Actor {
+        #[command(flatten)]
+        args: selftransfer_actor::worker::ActorArgs,
+        #[command(flatten)]
+        tls: ClientTlsArgs,
+    },
     /// Ask a service's gRPC health endpoint whether it serves (exit status 0 only if so).
-    Health(probe::HealthArgs),
+    Health {
+        #[command(flatten)]
+        args: probe::HealthArgs,
+        #[command(flatten)]
+        tls: ClientTlsArgs,
+    },
     /// Print a learner service's counters (steps, episodes, advisor version, actors, ...) as
     /// JSON.
-    Status(probe::StatusArgs),
+    Status {
+        #[command(flatten)]
+        args: probe::StatusArgs,
+        #[command(flatten)]
+        tls: ClientTlsArgs,
+    },
     /// Send one intersection query to an advisor service and print the answer as JSON.
-    Advise(advise::AdviseArgs),
+    Advise {
+        #[command(flatten)]
+        args: advise::AdviseArgs,
+        #[command(flatten)]
+        tls: ClientTlsArgs,
+    },
     /// What this machine runs: the CPU, its SIMD features, the intersection kernel level and
     /// libtorch's threads (set by SELFTRANSFER_KERNEL and SELFTRANSFER_ADVISOR_THREADS).
     Machine,
@@ -136,16 +132,41 @@ fn tune_malloc() {
 
 fn main() {
     tune_malloc();
+    use std::io::IsTerminal;
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
+        // Colour codes only where a person reads them, not in log files.
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     if let Err(e) = run(Cli::parse()) {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", error_report(&e));
         std::process::exit(1);
     }
+}
+
+/// An error and its causes on one line, each said once: a cause whose text its context
+/// already holds is left out, and libtorch's messages stop before their C++ backtrace.
+fn error_report(e: &anyhow::Error) -> String {
+    let mut report = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        let text = text
+            .split("Exception raised from")
+            .next()
+            .unwrap_or_default()
+            .trim();
+        if text.is_empty() || report.contains(text) {
+            continue;
+        }
+        if !report.is_empty() {
+            report.push_str(": ");
+        }
+        report.push_str(text);
+    }
+    report
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -154,20 +175,38 @@ fn run(cli: Cli) -> Result<()> {
     let kernel = selftransfer_policy::describe_kernel().map_err(anyhow::Error::msg)?;
     selftransfer_policy::advisor_torch_threads().map_err(anyhow::Error::msg)?;
     tracing::debug!("{kernel}");
-    let server_tls = cli.tls.apply()?;
     match cli.command {
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Export(args) => export::run(args),
         Command::Plot(args) => plot::run(args),
         Command::Experiment(args) => experiment::run(args),
-        Command::Advisor(args) => advisor::advisor(args, server_tls),
-        Command::Learner(args) => selftransfer_learner::service::run(args, server_tls),
+        Command::Advisor { args, tls } => advisor::advisor(args, tls.load()?),
+        Command::Learner {
+            args,
+            tls,
+            client_tls,
+        } => {
+            client_tls.apply()?;
+            selftransfer_learner::service::run(args, tls.load()?)
+        }
         Command::Cluster(args) => cluster::run(args),
-        Command::Actor(args) => selftransfer_actor::worker::run(args),
-        Command::Health(args) => probe::health(args),
-        Command::Status(args) => probe::status(args),
-        Command::Advise(args) => advise::advise(args),
+        Command::Actor { args, tls } => {
+            tls.apply()?;
+            selftransfer_actor::worker::run(args)
+        }
+        Command::Health { args, tls } => {
+            tls.apply()?;
+            probe::health(args)
+        }
+        Command::Status { args, tls } => {
+            tls.apply()?;
+            probe::status(args)
+        }
+        Command::Advise { args, tls } => {
+            tls.apply()?;
+            advise::advise(args)
+        }
         Command::Machine => {
             println!("{}", probe::machine()?);
             Ok(())
@@ -178,20 +217,67 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-impl TlsArgs {
-    /// Sets up the process's client TLS and returns the servers' (a bad file fails here,
-    /// before anything starts).
-    fn apply(&self) -> Result<Option<ServerTls>> {
-        if let Some(ca) = self.tls_ca.clone() {
-            set_client_tls(&ClientTls {
-                ca,
-                domain: self.tls_domain.clone(),
-            })?;
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn every_flag_of_every_command_has_help() {
+        fn walk(cmd: &clap::Command, path: &str, missing: &mut Vec<String>) {
+            for arg in cmd.get_arguments() {
+                let id = arg.get_id().as_str();
+                if id != "help" && id != "version" && arg.get_help().is_none() {
+                    missing.push(format!("{path} --{id}"));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &format!("{path} {}", sub.get_name()), missing);
+            }
         }
-        let server_tls = ServerTls::from_flags(self.tls_cert.clone(), self.tls_key.clone())?;
-        if let Some(tls) = &server_tls {
-            tls.config()?;
+        let mut missing = Vec::new();
+        walk(&Cli::command(), "selftransfer", &mut missing);
+        assert!(missing.is_empty(), "flags without help: {missing:#?}");
+    }
+
+    #[test]
+    fn tls_flags_are_on_the_commands_that_use_them() {
+        let cli = Cli::command();
+        let flags = |name: &str| -> Vec<String> {
+            cli.find_subcommand(name)
+                .unwrap()
+                .get_arguments()
+                .map(|a| a.get_id().to_string())
+                .collect()
+        };
+        assert!(flags("advisor").contains(&"tls_cert".to_string()));
+        assert!(flags("actor").contains(&"tls_ca".to_string()));
+        for name in ["train", "eval", "export", "plot", "render"] {
+            assert!(
+                !flags(name).iter().any(|f| f.starts_with("tls")),
+                "{name} shows TLS flags"
+            );
         }
-        Ok(server_tls)
+    }
+
+    #[test]
+    fn an_error_says_each_cause_once_without_backtraces() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file (os error 2)");
+        let e = anyhow::Error::new(io).context("x.st: No such file (os error 2)");
+        let e = e.context("loading the policy from x.st");
+        assert_eq!(
+            error_report(&e),
+            "loading the policy from x.st: x.st: No such file (os error 2)"
+        );
+        let torch = anyhow::anyhow!(
+            "PytorchStreamReader failed reading zip archive: failed finding central directory\n\
+             Exception raised from valid at ../caffe2/serialize/inline_container.cc:185 \
+             (most recent call first):\nframe #0: c10::Error::Error(...)"
+        )
+        .context("bogus.st: not loadable as TorchScript");
+        let report = error_report(&torch);
+        assert!(!report.contains("Exception raised from"), "{report}");
+        assert!(!report.contains("frame #0"), "{report}");
+        assert!(report.ends_with("failed finding central directory"), "{report}");
     }
 }

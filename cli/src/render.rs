@@ -10,8 +10,9 @@ use crate::eval::{PolicySource, action_choice, load_policy};
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// The environment (default: the one the checkpoint's run trained on).
     #[arg(long)]
-    env: String,
+    env: Option<String>,
     #[command(flatten)]
     policy: PolicySource,
     /// Act with tanh(mean) instead of sampling.
@@ -46,7 +47,7 @@ pub fn run(a: Args) -> Result<()> {
     record::check_out_path(&a.out)?;
     let opts = record::options(record::parse_size(&a.size)?, a.frame_every)?;
     let device = parse_device(&a.device).map_err(anyhow::Error::msg)?;
-    let env = selftransfer_envs::make(&a.env)?;
+    let env = selftransfer_envs::make(&a.policy.env(a.env.as_deref())?)?;
     let actor = load_policy(a.policy.checkpoint.as_deref(), env.spec(), device)?;
     let choice = action_choice(a.policy.random, a.policy.zero, a.deterministic);
     let (gif, mut summary) = record::episodes(

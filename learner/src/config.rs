@@ -25,6 +25,9 @@ pub enum Method {
     StMin,
     /// Self-Transfer with Probabilistic Policy Reuse.
     StPpr,
+    /// A control for Self-Transfer: the same freeze and reset after I episodes, and no advice
+    /// afterwards (the fresh agent acts alone on the kept buffer).
+    StReset,
     /// Dual Policy Distillation: two SAC learners sharing the step budget, each distilled
     /// toward the other where the other's critic says it is better.
     Dpd,
@@ -39,19 +42,27 @@ impl Method {
             Method::StGauss => "st-gauss",
             Method::StMin => "st-min",
             Method::StPpr => "st-ppr",
+            Method::StReset => "st-reset",
             Method::Dpd => "dpd",
         }
     }
 
-    /// The intersection method of a Self-Transfer method (`None` for plain SAC).
+    /// The intersection method of an advised Self-Transfer method (`None` for plain SAC, DPD
+    /// and the reset-only control).
     pub fn intersection(self) -> Option<IntersectionMethod> {
         match self {
-            Method::Sac | Method::Dpd => None,
+            Method::Sac | Method::Dpd | Method::StReset => None,
             Method::StPi => Some(IntersectionMethod::Sampled),
             Method::StGauss => Some(IntersectionMethod::GaussianProduct),
             Method::StMin => Some(IntersectionMethod::Min),
             Method::StPpr => Some(IntersectionMethod::Ppr),
         }
+    }
+
+    /// Whether the run freezes its actor and resets the agent after I episodes (every
+    /// Self-Transfer method, the reset-only control included).
+    pub fn self_transfers(self) -> bool {
+        self.intersection().is_some() || self == Method::StReset
     }
 }
 
@@ -74,6 +85,13 @@ pub struct TrainConfig {
     pub keep_checkpoints: usize,
     /// Training diagnostics (losses, alpha, entropy) are logged every this many updates.
     pub diagnostics_every_updates: u64,
+    /// The learner's actor is evaluated deterministically (its mean action, no advisor) at
+    /// the first episode end after every this many steps and at the end (0: never).
+    #[serde(default)]
+    pub eval_every_steps: u64,
+    /// Episodes per evaluation, at the fixed seeds of `eval --seed 100`.
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
     /// N, advisor candidates per intersection query (st-pi, st-min).
     #[serde(default = "default_candidates")]
     pub candidates: usize,
@@ -92,6 +110,10 @@ pub struct TrainConfig {
     pub sac: SacConfig,
 }
 
+fn default_eval_episodes() -> usize {
+    10
+}
+
 fn default_candidates() -> usize {
     DEFAULT_CANDIDATES
 }
@@ -108,52 +130,83 @@ fn default_psi() -> f64 {
 /// Flags shared by every command that trains.
 #[derive(Args, Debug, Clone, Serialize)]
 pub struct TrainArgs {
-    /// Environment name (see `selftransfer env list`; `NAME+time` also observes the time left).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default(
+        "Environment name (see `selftransfer env list`; NAME+time also observes the time left)",
+        TrainConfig::defaults(DEFAULT_PRESET).env,
+    ))]
     pub env: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, help = with_default("The learning method", TrainConfig::defaults(DEFAULT_PRESET).method.name()))]
     pub method: Option<Method>,
-    /// Hyperparameter preset: `paper` (the paper's SAC), `sb3` (Stable-Baselines3 defaults) or
-    /// `zoo` (rl-baselines3-zoo's tuned PyBullet SAC; pair it with an env's `+time` variant).
     #[serde(skip)]
-    #[arg(long)]
+    #[arg(long, help = with_default(
+        "Hyperparameter preset: paper (the paper's SAC), sb3 (Stable-Baselines3's defaults) or \
+         zoo (rl-baselines3-zoo's tuned PyBullet SAC; pair it with an env's +time variant)",
+        DEFAULT_PRESET.name(),
+    ))]
     pub preset: Option<Preset>,
     /// A TOML file with any of the run's settings (`[sac]` holds the hyperparameters).
     #[serde(skip)]
     #[arg(long)]
     pub config: Option<PathBuf>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default(
+        "Seed of the networks, the replay sampling and every episode's reset",
+        TrainConfig::defaults(DEFAULT_PRESET).seed,
+    ))]
     pub seed: Option<u64>,
-    /// Total environment steps.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default("Total environment steps", TrainConfig::defaults(DEFAULT_PRESET).steps))]
     pub steps: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     #[arg(long, help = with_default("cpu, cuda or cuda:N", TrainConfig::defaults(DEFAULT_PRESET).device))]
     pub device: Option<String>,
-    /// libtorch threads (0 = one per core).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default("libtorch threads (0: one per core)", TrainConfig::defaults(DEFAULT_PRESET).threads))]
     pub threads: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default(
+        "A checkpoint is written at the first episode end after every this many steps",
+        TrainConfig::defaults(DEFAULT_PRESET).checkpoint_every_steps,
+    ))]
     pub checkpoint_every_steps: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default(
+        "Checkpoints kept on disk (the newest)",
+        TrainConfig::defaults(DEFAULT_PRESET).keep_checkpoints,
+    ))]
     pub keep_checkpoints: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long)]
+    #[arg(long, help = with_default(
+        "Losses, temperature and entropy go to diagnostics.csv every this many updates",
+        TrainConfig::defaults(DEFAULT_PRESET).diagnostics_every_updates,
+    ))]
     pub diagnostics_every_updates: Option<u64>,
-    /// N, advisor candidates per intersection query (default: the paper's N).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "Self-Transfer")]
+    #[arg(long, help = with_default(
+        "Evaluate the learner's actor deterministically every this many steps into \
+         evaluations.csv (0: never)",
+        TrainConfig::defaults(DEFAULT_PRESET).eval_every_steps,
+    ))]
+    pub eval_every_steps: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[arg(long, help = with_default(
+        "Episodes per evaluation (at the seeds of eval --seed 100)",
+        TrainConfig::defaults(DEFAULT_PRESET).eval_episodes,
+    ))]
+    pub eval_episodes: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[arg(long, help_heading = "Self-Transfer", help = with_default(
+        "N, advisor candidates per intersection query (st-pi, st-min; the paper's N)",
+        TrainConfig::defaults(DEFAULT_PRESET).candidates,
+    ))]
     pub candidates: Option<usize>,
-    /// psi, the advisor's probability under PPR (default: the paper's psi).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "Self-Transfer")]
+    #[arg(long, help_heading = "Self-Transfer", help = with_default(
+        "psi, the advisor's probability under PPR (st-ppr; the paper's psi)",
+        TrainConfig::defaults(DEFAULT_PRESET).psi,
+    ))]
     pub psi: Option<f64>,
     #[command(flatten)]
     pub self_transfer: SelfTransferArgs,
@@ -174,6 +227,32 @@ const DEFAULT_PRESET: Preset = Preset::Sb3;
 /// A flag's help with the default it falls back to, read from the one place it is defined.
 fn with_default(what: &str, default: impl std::fmt::Display) -> String {
     format!("{what} (default {default})")
+}
+
+/// A SAC flag's help with its default under each preset, e.g. `(default: paper 1e-4, sb3
+/// 3e-4, zoo 7.3e-4)`, or one value where the presets agree.
+fn by_preset(what: &str, value: impl Fn(&SacConfig) -> String) -> String {
+    let values: Vec<(Preset, String)> = [Preset::Paper, Preset::Sb3, Preset::Zoo]
+        .into_iter()
+        .map(|p| (p, value(&SacConfig::preset(p))))
+        .collect();
+    if values.iter().all(|(_, v)| *v == values[0].1) {
+        with_default(what, &values[0].1)
+    } else {
+        let each: Vec<String> = values
+            .iter()
+            .map(|(p, v)| format!("{} {v}", p.name()))
+            .collect();
+        format!("{what} (default: {})", each.join(", "))
+    }
+}
+
+fn hidden_list(widths: &[usize]) -> String {
+    widths
+        .iter()
+        .map(usize::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 // Self-Transfer's schedule (`[self_transfer]`; the defaults are `SelfTransferConfig`'s).
@@ -226,6 +305,13 @@ pub struct DpdArgs {
     #[serde(rename = "lr", skip_serializing_if = "Option::is_none")]
     #[arg(long, help_heading = "Dual Policy Distillation")]
     pub dpd_lr: Option<f64>,
+    #[serde(rename = "student_q", skip_serializing_if = "Option::is_none")]
+    #[arg(long, help_heading = "Dual Policy Distillation", help = with_default(
+        "Where the student's critic is read in the weight: teacher-action (the DPD code) or \
+         own-action",
+        DpdConfig::default().student_q.name(),
+    ))]
+    pub dpd_student_q: Option<selftransfer_sac::StudentQ>,
 }
 
 /// A switch not given leaves the file's (or the preset's) setting.
@@ -248,60 +334,96 @@ impl TrainArgs {
 #[serde(deny_unknown_fields)]
 pub struct SacArgs {
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Discount factor gamma",
+        |c| c.gamma.to_string(),
+    ))]
     pub gamma: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Polyak coefficient of the target critics",
+        |c| c.tau.to_string(),
+    ))]
     pub tau: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Minibatch size of each gradient update",
+        |c| c.batch_size.to_string(),
+    ))]
     pub batch_size: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Replay capacity in transitions",
+        |c| c.buffer_size.to_string(),
+    ))]
     pub buffer_size: Option<usize>,
-    /// Steps with uniformly random actions at the start.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Steps with uniformly random actions at the start",
+        |c| c.random_steps.to_string(),
+    ))]
     pub random_steps: Option<u64>,
-    /// Updates start once more than this many transitions were inserted.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Updates start once more than this many transitions were inserted",
+        |c| c.update_after.to_string(),
+    ))]
     pub update_after: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Gradient updates per inserted transition",
+        |c| c.updates_per_step.to_string(),
+    ))]
     pub updates_per_step: Option<f64>,
     /// Sets the actor, critic and temperature learning rates at once.
     #[serde(skip)]
     #[arg(long, help_heading = "SAC")]
     pub lr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Actor learning rate",
+        |c| c.actor_lr.to_string(),
+    ))]
     pub actor_lr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Critic learning rate",
+        |c| c.critic_lr.to_string(),
+    ))]
     pub critic_lr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Learning rate of the entropy temperature",
+        |c| c.alpha_lr.to_string(),
+    ))]
     pub alpha_lr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Initial entropy temperature alpha",
+        |c| c.init_alpha.to_string(),
+    ))]
     pub init_alpha: Option<f64>,
     /// Entropy target (default -|A|).
     #[serde(skip_serializing_if = "Option::is_none")]
     #[arg(long, help_heading = "SAC")]
     pub target_entropy: Option<f64>,
-    /// Arithmetic of the updates' matrix products: f32 or bf16 (mixed precision).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Arithmetic of the updates' matrix products: f32 or bf16 (mixed precision)",
+        |c| c.precision.name().to_string(),
+    ))]
     pub precision: Option<selftransfer_policy::Precision>,
-    /// Gradients of an update: auto (manual on the CPU, autograd on accelerators), manual (the
-    /// chain rule written out) or autograd (libtorch's).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, help_heading = "SAC")]
+    #[arg(long, help_heading = "SAC", help = by_preset(
+        "Gradients of an update: auto (manual on the CPU, autograd on accelerators), manual (the chain rule written out) or autograd (libtorch's)",
+        |c| c.backward.name().to_string(),
+    ))]
     pub backward: Option<selftransfer_sac::Backward>,
-    /// Hidden widths, e.g. 256,256.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[arg(long, value_delimiter = ',', help_heading = "SAC")]
+    #[arg(long, value_delimiter = ',', help_heading = "SAC", help = by_preset(
+        "Hidden widths of the actor and of each critic, e.g. 256,256",
+        |c| hidden_list(&c.hidden).to_string(),
+    ))]
     pub hidden: Option<Vec<usize>>,
 }
 
@@ -332,6 +454,8 @@ impl TrainConfig {
             checkpoint_every_steps: 10_000,
             keep_checkpoints: 3,
             diagnostics_every_updates: 100,
+            eval_every_steps: 0,
+            eval_episodes: default_eval_episodes(),
             candidates: DEFAULT_CANDIDATES,
             psi: DEFAULT_PSI,
             advisor: None,
@@ -375,6 +499,9 @@ impl TrainConfig {
         if self.steps == 0 {
             bail!("--steps must be positive");
         }
+        if self.eval_every_steps > 0 && !(1..=10_000).contains(&self.eval_episodes) {
+            bail!("--eval-episodes must be in 1..=10000, got {}", self.eval_episodes);
+        }
         if !(0.0..=1.0).contains(&self.psi) {
             bail!("--psi must be a probability, got {}", self.psi);
         }
@@ -398,7 +525,7 @@ impl TrainConfig {
                 bail!("dpd splits --steps between two learners: give at least 2");
             }
         }
-        if self.advisor.is_some() && matches!(self.method, Method::Sac | Method::Dpd) {
+        if self.advisor.is_some() && self.method.intersection().is_none() {
             bail!("--advisor needs a Self-Transfer method (st-pi, st-gauss, st-min, st-ppr)");
         }
         Ok(())

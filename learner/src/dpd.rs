@@ -86,10 +86,8 @@ pub fn combine(learners: Vec<TrainSummary>) -> TrainSummary {
         episodes: learners.iter().map(|l| l.episodes).sum(),
         env_steps: learners.iter().map(|l| l.env_steps).sum(),
         updates: learners.iter().map(|l| l.updates).sum(),
-        last10_mean_return: learners
-            .iter()
-            .map(|l| l.last10_mean_return)
-            .fold(f64::NEG_INFINITY, f64::max),
+        last10_mean_return: learners.iter().map(|l| l.last10_mean_return).sum::<f64>()
+            / learners.len().max(1) as f64,
         wall_s: learners.iter().map(|l| l.wall_s).fold(0.0, f64::max),
         // Both learners step in the same wall time: their rates add up.
         steps_per_sec: learners.iter().map(|l| l.steps_per_sec).sum::<f64>(),
@@ -147,19 +145,23 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
                     me.learner.distill(&batch);
                 }
             }
-            if let Some((episode_return, length)) = ended {
+            if let Some(end) = ended {
+                let episode_return = end.episode_return;
                 let own_step = me.learner.counters.env_steps;
                 let partner_steps = partner.learner.counters.env_steps;
                 combined.write(&EpisodeRow {
                     episode: episodes,
                     step: own_step + partner_steps,
                     episode_return,
-                    length,
+                    length: end.length,
                     wall_s: me.wall_s(),
                     advisor_share: 0.0,
                     mean_accepted_index: None,
                     advisor_version: 0,
                     learner: k as u32,
+                    argmax_share: None,
+                    terminated: !end.truncated,
+                    truncated: end.truncated,
                 })?;
                 episodes += 1;
                 bar.set_message(format!(
@@ -196,6 +198,9 @@ mod tests {
             mean_accepted_index: None,
             advisor_version: 0,
             learner: 0,
+            argmax_share: None,
+            terminated: false,
+            truncated: true,
         }
     }
 

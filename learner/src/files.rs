@@ -29,6 +29,16 @@ pub struct EpisodeRow {
     /// Which learner ran the episode (0, or 0/1 for Dual Policy Distillation).
     #[serde(default)]
     pub learner: u32,
+    /// Of the accepted advisor candidates, the share that had the highest learner density of
+    /// their N (empty when none was accepted).
+    #[serde(default)]
+    pub argmax_share: Option<f64>,
+    /// The episode ended in a terminal state (the robot fell) ...
+    #[serde(default)]
+    pub terminated: bool,
+    /// ... or was cut by the time limit.
+    #[serde(default)]
+    pub truncated: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,6 +51,21 @@ pub struct DiagnosticsRow {
     pub alpha: f64,
     pub entropy: f64,
     pub q_mean: f64,
+}
+
+/// One deterministic evaluation of the learner's actor (`evaluations.csv`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationRow {
+    /// Environment steps when it ran.
+    pub step: u64,
+    /// Episodes finished when it ran.
+    pub episode: u64,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub mean_length: f64,
+    pub episodes: usize,
+    /// Each episode's return, `;`-separated.
+    pub returns: String,
 }
 
 /// Appends rows of `T` to a CSV file, writing the header for a new file.
@@ -111,6 +136,9 @@ mod tests {
             mean_accepted_index: None,
             advisor_version: 0,
             learner: 0,
+            argmax_share: None,
+            terminated: true,
+            truncated: false,
         }
     }
 
@@ -133,7 +161,7 @@ mod tests {
         );
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.starts_with(
-            "episode,step,return,length,wall_s,advisor_share,mean_accepted_index,advisor_version,learner\n"
+            "episode,step,return,length,wall_s,advisor_share,mean_accepted_index,advisor_version,learner,argmax_share,terminated,truncated\n"
         ));
     }
 }

@@ -16,8 +16,11 @@ use selftransfer_sac::{Learner, checkpoint};
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
-use crate::files::{CsvLog, DiagnosticsRow, EpisodeRow, read_rows};
+use crate::files::{CsvLog, DiagnosticsRow, EpisodeRow, EvaluationRow, read_rows};
 use crate::tensorboard::EventWriter;
+
+/// The seed of every evaluation's episodes (`eval --seed 100` gives the same episodes).
+pub const EVAL_SEED: u64 = 100;
 
 /// What the loop keeps beside the learner in a checkpoint.
 #[derive(Serialize, Deserialize)]
@@ -25,6 +28,9 @@ pub(crate) struct LoopState {
     pub(crate) actor_rng: ChaCha8Rng,
     wall_s: f64,
     next_checkpoint: u64,
+    /// Steps at which the next evaluation is due (0 in checkpoints older than evaluations).
+    #[serde(default)]
+    next_eval: u64,
 }
 
 /// Summary of a finished run.
@@ -37,7 +43,7 @@ pub struct TrainSummary {
     pub wall_s: f64,
     pub steps_per_sec: f64,
     /// Dual Policy Distillation: each learner's own numbers (the fields above are both
-    /// learners together, with the better learner's last-10 return).
+    /// learners together, with the mean of the two learners' last-10 returns).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub learners: Vec<TrainSummary>,
 }
@@ -65,6 +71,8 @@ pub struct Trainer {
     ckpt_root: PathBuf,
     episodes_log: CsvLog<EpisodeRow>,
     diagnostics_log: CsvLog<DiagnosticsRow>,
+    evaluations_log: CsvLog<EvaluationRow>,
+    last_eval_step: Option<u64>,
     tb: EventWriter,
     recent: Vec<f64>,
     started: Instant,
@@ -109,6 +117,7 @@ impl Trainer {
             actor_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x00ac_700a),
             wall_s: 0.0,
             next_checkpoint: cfg.checkpoint_every_steps,
+            next_eval: cfg.eval_every_steps,
         };
         // The advisor: loaded from a file (advises from the first step), or frozen by
         // Self-Transfer.
@@ -126,9 +135,11 @@ impl Trainer {
                 spec.act_dim()
             );
         }
+        let mut restored = false;
         if opts.resume
             && let Some(dir) = checkpoint::latest(&ckpt_root)
         {
+            restored = true;
             let restored = checkpoint::load(&dir, &mut learner)?;
             state = serde_json::from_value(restored.extra).context("checkpoint's loop state")?;
             if cfg.advisor.is_none() {
@@ -147,7 +158,22 @@ impl Trainer {
         let keep_update = |r: &DiagnosticsRow| r.update <= counters.updates;
         let episodes_log = CsvLog::open(&out.join("metrics.csv"), Some(&keep_episode))?;
         let diagnostics_log = CsvLog::open(&out.join("diagnostics.csv"), Some(&keep_update))?;
-        let tb = EventWriter::create(&out.join("tb"))?;
+        let keep_evaluation = |r: &EvaluationRow| r.step <= counters.env_steps;
+        let evaluations_log =
+            CsvLog::open(&out.join("evaluations.csv"), Some(&keep_evaluation))?;
+        if cfg.eval_every_steps > 0 && state.next_eval <= counters.env_steps {
+            state.next_eval = (counters.env_steps / cfg.eval_every_steps + 1) * cfg.eval_every_steps;
+        }
+        let mut tb = if restored {
+            EventWriter::resume(&out.join("tb"), counters.env_steps as i64)?
+        } else {
+            EventWriter::create(&out.join("tb"))?
+        };
+        tb.text(
+            counters.env_steps as i64,
+            "config",
+            &format!("```toml\n{}\n```", cfg.to_toml()),
+        )?;
         let recent: Vec<f64> = read_rows::<EpisodeRow>(&out.join("metrics.csv"))
             .unwrap_or_default()
             .into_iter()
@@ -164,10 +190,15 @@ impl Trainer {
             spec,
             intersection,
             state,
-            self_transfer: intersection.is_some() && cfg.advisor.is_none(),
+            self_transfer: cfg.method.self_transfers() && cfg.advisor.is_none(),
             ckpt_root,
             episodes_log,
             diagnostics_log,
+            evaluations_log,
+            last_eval_step: read_rows::<EvaluationRow>(&out.join("evaluations.csv"))
+                .unwrap_or_default()
+                .last()
+                .map(|r| r.step),
             tb,
             recent,
             started: Instant::now(),
@@ -249,6 +280,7 @@ impl Trainer {
         &mut self,
         episode_return: f64,
         length: u32,
+        terminated: bool,
         advice: &EpisodeAdvice,
     ) -> Result<bool> {
         let episode = self.learner.counters.episodes;
@@ -263,8 +295,11 @@ impl Trainer {
             wall_s,
             advisor_share: advice.share(),
             mean_accepted_index: advice.mean_accepted_index(),
+            argmax_share: advice.argmax_share(),
             advisor_version: c.generation,
             learner: 0,
+            terminated,
+            truncated: !terminated,
         })?;
         let mut switched = false;
         if self.self_transfer
@@ -280,17 +315,34 @@ impl Trainer {
             );
             self.advisor = Some(AdvisorPolicy::Native(frozen));
             switched = true;
+            self.tb.text(
+                c.env_steps as i64,
+                "self_transfer",
+                &format!(
+                    "Froze the actor into advisor {} after episode {} (step {}); the agent was \
+                     re-initialised.",
+                    self.learner.counters.generation, c.episodes, c.env_steps
+                ),
+            )?;
         }
         let sps = self.steps_per_sec();
-        self.tb.scalars(
-            c.env_steps as i64,
-            &[
-                ("charts/episode_return", episode_return),
-                ("charts/episode_length", f64::from(length)),
-                ("charts/sps", sps),
-            ],
-        )?;
+        let mut scalars = vec![
+            ("charts/episode_return", episode_return),
+            ("charts/episode_length", f64::from(length)),
+            ("charts/sps", sps),
+            ("charts/advisor_share", advice.share()),
+            // The Self-Transfer generation: a step up marks the switch to a new advisor.
+            ("charts/advisor_version", f64::from(c.generation)),
+        ];
+        if let Some(index) = advice.mean_accepted_index() {
+            scalars.push(("charts/mean_accepted_index", index));
+        }
+        if let Some(share) = advice.argmax_share() {
+            scalars.push(("charts/argmax_share", share));
+        }
+        self.tb.scalars(c.env_steps as i64, &scalars)?;
         self.recent.push(episode_return);
+        self.evaluate_if_due()?;
         if c.env_steps >= self.state.next_checkpoint || c.env_steps >= self.cfg.steps {
             while self.state.next_checkpoint <= c.env_steps {
                 self.state.next_checkpoint += self.cfg.checkpoint_every_steps.max(1);
@@ -300,6 +352,47 @@ impl Trainer {
             self.tb.flush()?;
         }
         Ok(switched)
+    }
+
+    /// The learner's deterministic evaluation (its mean action, no advisor) when one is due:
+    /// `eval_episodes` episodes at the seeds of `eval --seed 100`, one row of
+    /// `evaluations.csv`.
+    fn evaluate_if_due(&mut self) -> Result<()> {
+        let every = self.cfg.eval_every_steps;
+        let c = &self.learner.counters;
+        if every == 0 || c.env_steps < self.state.next_eval {
+            return Ok(());
+        }
+        let (step, episode) = (c.env_steps, c.episodes);
+        self.state.next_eval = (step / every + 1) * every;
+        let env = selftransfer_envs::make(&self.cfg.env)?;
+        let summary = selftransfer_actor::evaluate(
+            env,
+            Some(&self.learner.sac.actor),
+            ActionChoice::Deterministic,
+            self.cfg.eval_episodes,
+            EVAL_SEED,
+        );
+        let returns: Vec<String> = summary.returns.iter().map(f64::to_string).collect();
+        self.evaluations_log.write(&EvaluationRow {
+            step,
+            episode,
+            mean_return: summary.mean_return,
+            std_return: summary.std_return,
+            mean_length: summary.mean_length,
+            episodes: summary.episodes,
+            returns: returns.join(";"),
+        })?;
+        self.tb.scalars(
+            step as i64,
+            &[
+                ("eval/mean_return", summary.mean_return),
+                ("eval/mean_length", summary.mean_length),
+            ],
+        )?;
+        self.last_eval_step = Some(step);
+        tracing::info!(step, mean_return = summary.mean_return, "evaluated the learner's actor");
+        Ok(())
     }
 
     fn checkpoint(&self) -> Result<()> {
@@ -312,8 +405,16 @@ impl Trainer {
         )
     }
 
-    /// Writes the final actor, a last checkpoint (unless one was just written) and the plot.
+    /// Writes the final actor, its last evaluation (when evaluations are on and none ran at
+    /// this step), a last checkpoint (unless one was just written) and the plot.
     pub fn finish(&mut self) -> Result<TrainSummary> {
+        if self.cfg.eval_every_steps > 0 {
+            // Due now, so that the run's last evaluation is at its last step.
+            self.state.next_eval = self.state.next_eval.min(self.learner.counters.env_steps);
+            if self.last_eval_step != Some(self.learner.counters.env_steps) {
+                self.evaluate_if_due()?;
+            }
+        }
         self.tb.flush()?;
         let cfg = self.cfg.clone();
         let wall_s = self.wall_before + self.started.elapsed().as_secs_f64();
@@ -376,11 +477,13 @@ pub struct EpisodeAdvice {
     advisor_steps: u64,
     accepted: u64,
     accepted_index_sum: f64,
+    accepted_argmax: u64,
 }
 
 impl EpisodeAdvice {
-    pub fn record(&mut self, source: ActionSource, accepted_index: Option<u32>) {
+    pub fn record(&mut self, source: ActionSource, accepted_index: Option<u32>, argmax: bool) {
         self.steps += 1;
+        self.accepted_argmax += u64::from(argmax && accepted_index.is_some());
         if source == ActionSource::Advisor {
             self.advisor_steps += 1;
         }
@@ -395,6 +498,10 @@ impl EpisodeAdvice {
         } else {
             self.advisor_steps as f64 / self.steps as f64
         }
+    }
+    /// Of the accepted candidates, the share that were the learner's most likely of the N.
+    fn argmax_share(&self) -> Option<f64> {
+        (self.accepted > 0).then(|| self.accepted_argmax as f64 / self.accepted as f64)
     }
     fn mean_accepted_index(&self) -> Option<f64> {
         (self.accepted > 0).then(|| self.accepted_index_sum / self.accepted as f64)

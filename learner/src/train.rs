@@ -21,11 +21,11 @@ pub fn run(cfg: &TrainConfig, opts: &RunOptions) -> Result<TrainSummary> {
     while !trainer.done() {
         let episode_end = worker.step(&mut trainer)?;
         bar.inc(1);
-        if let Some((episode_return, _)) = episode_end {
+        if let Some(end) = episode_end {
             bar.set_message(format!(
                 "ep {} | return {:.1} (last 10: {:.1}) | {:.0} steps/s",
                 trainer.learner.counters.episodes,
-                episode_return,
+                end.episode_return,
                 trainer.last_mean_return(10),
                 trainer.steps_per_sec()
             ));
@@ -71,8 +71,8 @@ impl Worker {
     }
 
     /// One environment step: choose the action, insert the transition, run the updates that
-    /// are due, and book the episode if it ended. Returns the ended episode's (return, length).
-    pub fn step(&mut self, trainer: &mut Trainer) -> Result<Option<(f64, u32)>> {
+    /// are due, and book the episode if it ended. Returns the ended episode.
+    pub fn step(&mut self, trainer: &mut Trainer) -> Result<Option<EpisodeEnd>> {
         let mut link = InProcessLearner {
             trainer,
             advice: &mut self.advice,
@@ -90,7 +90,7 @@ struct InProcessLearner<'a> {
     trainer: &'a mut Trainer,
     advice: &'a mut EpisodeAdvice,
     pending_end: Option<EpisodeEnd>,
-    ended: Option<(f64, u32)>,
+    ended: Option<EpisodeEnd>,
 }
 
 impl LearnerLink for InProcessLearner<'_> {
@@ -116,9 +116,10 @@ impl LearnerLink for InProcessLearner<'_> {
             StepAdvice::Advised {
                 source,
                 accepted_index,
-            } => self.advice.record(source, accepted_index),
+                accepted_argmax,
+            } => self.advice.record(source, accepted_index, accepted_argmax),
             StepAdvice::Unadvised | StepAdvice::Fallback => {
-                self.advice.record(ActionSource::Learner, None)
+                self.advice.record(ActionSource::Learner, None, false)
             }
         }
         self.pending_end = step.episode_end;
@@ -129,9 +130,9 @@ impl LearnerLink for InProcessLearner<'_> {
         self.trainer.train_due()?;
         if let Some(end) = self.pending_end.take() {
             self.trainer
-                .end_episode(end.episode_return, end.length, self.advice)?;
+                .end_episode(end.episode_return, end.length, !end.truncated, self.advice)?;
             *self.advice = EpisodeAdvice::default();
-            self.ended = Some((end.episode_return, end.length));
+            self.ended = Some(end);
         }
         Ok(self.trainer.done())
     }

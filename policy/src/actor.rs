@@ -46,6 +46,13 @@ pub enum Precision {
 }
 
 impl Precision {
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        }
+    }
     pub fn kind(self) -> Kind {
         match self {
             Self::F32 => Kind::Float,

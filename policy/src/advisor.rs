@@ -9,7 +9,7 @@ use std::path::Path;
 use tch::{CModule, Device, IValue, Kind, Tensor};
 
 use crate::actor::copy_to_slice;
-use crate::{GaussianActor, SnapshotError};
+use crate::{GaussianActor, SnapshotError, TorchScriptMetadata};
 
 /// The environment variable that sets the libtorch threads of the advisor's forward pass.
 pub const ADVISOR_THREADS_ENV: &str = "SELFTRANSFER_ADVISOR_THREADS";
@@ -71,6 +71,8 @@ pub enum AdvisorPolicy {
         obs_dim: usize,
         act_dim: usize,
         device: Device,
+        /// What the module says about itself, where it does.
+        metadata: Option<TorchScriptMetadata>,
     },
 }
 
@@ -120,34 +122,62 @@ impl AdvisorPolicy {
         Ok(advisor)
     }
 
-    /// Loads a TorchScript module and probes its output layout with one zero observation.
+    /// Loads a TorchScript module and probes its output layout with one zero observation;
+    /// where the module carries metadata, its dimensions must be the module's and the env's.
     pub fn torchscript_from_bytes(
         bytes: &[u8],
         origin: &str,
         obs_dim: usize,
         device: Device,
     ) -> Result<Self, AdvisorError> {
+        let bad_shape = |reason: String| AdvisorError::BadShape {
+            path: origin.to_owned(),
+            reason,
+        };
+        let metadata = TorchScriptMetadata::from_bytes(bytes).map_err(bad_shape)?;
+        if let Some(m) = &metadata
+            && m.obs_dim != obs_dim
+        {
+            return Err(bad_shape(format!(
+                "its metadata says {}-dimensional observations, the env has {obs_dim}",
+                m.obs_dim
+            )));
+        }
         let module = CModule::load_data_on_device(&mut std::io::Cursor::new(bytes), device)
             .map_err(|source| AdvisorError::NotTorchScript {
                 path: origin.to_owned(),
                 source,
             })?;
-        let bad_shape = |reason: String| AdvisorError::BadShape {
-            path: origin.to_owned(),
-            reason,
-        };
         let probe = Tensor::zeros([1, obs_dim as i64], (Kind::Float, device));
         let (mean, log_std) =
             tch::no_grad(|| torchscript_forward(&module, &probe)).map_err(bad_shape)?;
         if log_std.size() != mean.size() {
             return Err(bad_shape("mean and log_std differ in shape".into()));
         }
+        let act_dim = mean.size()[1] as usize;
+        if let Some(m) = &metadata
+            && m.act_dim != act_dim
+        {
+            return Err(bad_shape(format!(
+                "its metadata says {} action dimensions, its forward gives {act_dim}",
+                m.act_dim
+            )));
+        }
         Ok(AdvisorPolicy::TorchScript {
             module,
             obs_dim,
-            act_dim: mean.size()[1] as usize,
+            act_dim,
             device,
+            metadata,
         })
+    }
+
+    /// The metadata of a TorchScript advisor that carries it.
+    pub fn metadata(&self) -> Option<&TorchScriptMetadata> {
+        match self {
+            Self::TorchScript { metadata, .. } => metadata.as_ref(),
+            Self::Native(_) => None,
+        }
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -191,6 +221,7 @@ impl AdvisorPolicy {
                 obs_dim,
                 act_dim,
                 device,
+                ..
             } => {
                 let batch = (obs.len() / obs_dim) as i64;
                 let x = Tensor::from_slice(obs)
@@ -239,8 +270,15 @@ fn torchscript_forward(module: &CModule, obs: &Tensor) -> Result<(Tensor, Tensor
 
 impl GaussianActor {
     /// Exports the actor as TorchScript: `forward(obs [B, obs_dim]) -> [B, 2 act_dim]`, the
-    /// pre-tanh mean then log_std.
-    pub fn export_torchscript(&self, path: &Path) -> Result<(), tch::TchError> {
+    /// pre-tanh mean then log_std, with its metadata (dimensions, action bounds, `env` where
+    /// known, `source`) as the extra file `selftransfer.json`. The weights are constants of the
+    /// traced graph, on the CPU.
+    pub fn export_torchscript(
+        &self,
+        path: &Path,
+        env: Option<&str>,
+        source: &str,
+    ) -> Result<(), tch::TchError> {
         let probe = Tensor::zeros(
             [1, self.config.obs_dim as i64],
             (Kind::Float, self.device()),
@@ -260,6 +298,19 @@ impl GaussianActor {
         })?;
         let tmp = path.with_extension("tmp.pt");
         module.save(&tmp)?;
+        let scale = &self.config.action_scale;
+        TorchScriptMetadata {
+            format: crate::METADATA_FORMAT.into(),
+            version: crate::METADATA_VERSION,
+            obs_dim: self.config.obs_dim,
+            act_dim: self.config.act_dim,
+            action_low: scale.low.clone(),
+            action_high: scale.high.clone(),
+            env: env.map(str::to_owned),
+            source: source.to_owned(),
+        }
+        .append_to(&tmp)
+        .map_err(tch::TchError::Io)?;
         std::fs::rename(&tmp, path).map_err(tch::TchError::Io)
     }
 }
@@ -276,7 +327,12 @@ mod tests {
         let actor = with_torch_seed(5, || GaussianActor::new(config, Device::Cpu));
         let (snap, ts) = (dir.path().join("a.st"), dir.path().join("a.pt"));
         actor.save_snapshot(&snap, 1, "").unwrap();
-        actor.export_torchscript(&ts).unwrap();
+        actor.export_torchscript(&ts, Some("pendulum"), "test").unwrap();
+        let meta = crate::TorchScriptMetadata::read(&ts).unwrap().unwrap();
+        assert_eq!((meta.obs_dim, meta.act_dim), (3, 2));
+        assert_eq!(meta.action_high, [1.0, 1.0]);
+        assert_eq!(meta.env.as_deref(), Some("pendulum"));
+        assert!(crate::TorchScriptMetadata::read(&snap).unwrap().is_none());
 
         let obs = [0.2f32, -0.4, 0.9, 1.0, 0.0, -1.0];
         let (mut m0, mut l0) = ([0.0; 4], [0.0; 4]);
@@ -298,6 +354,11 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("3-dimensional"), "{err}");
+        let err = AdvisorPolicy::load(&ts, 4, Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("metadata says 3-dimensional"), "{err}");
         std::fs::write(dir.path().join("junk.pt"), b"junk").unwrap();
         let err = AdvisorPolicy::load(&dir.path().join("junk.pt"), 3, Device::Cpu)
             .err()

@@ -39,6 +39,10 @@ pub struct Outcome {
     pub accepted_index: Option<u32>,
     /// Candidates examined by the acceptance scan (0 for methods without candidates).
     pub examined: u32,
+    /// The accepted candidate is the one of the `N` with the highest learner density (its
+    /// possibility is 1): how often this holds tells whether the method acts as the product
+    /// of the two policies or as "the learner's best of N advisor samples".
+    pub accepted_argmax: bool,
 }
 
 /// The intersection methods.
@@ -194,19 +198,21 @@ impl Scratch {
     }
 }
 
-/// The outcome of a scan that accepted candidate `i`, or of the learner's fallback after `n`.
+/// The outcome of a scan that accepted candidate `i` (`argmax`: the learner's best of the
+/// candidates), or of the learner's fallback after `n`.
 fn scan_outcome(
-    accepted: Option<usize>,
+    accepted: Option<(usize, bool)>,
     n: usize,
     learner: SquashedGaussian,
     rng: &mut impl Rng,
     out: &mut [f32],
 ) -> Outcome {
     match accepted {
-        Some(i) => Outcome {
+        Some((i, argmax)) => Outcome {
             source: Source::Advisor,
             accepted_index: Some(i as u32),
             examined: i as u32 + 1,
+            accepted_argmax: argmax,
         },
         None => {
             learner_sample(learner, rng, out);
@@ -214,6 +220,7 @@ fn scan_outcome(
                 source: Source::Learner,
                 accepted_index: None,
                 examined: n as u32,
+                accepted_argmax: false,
             }
         }
     }
@@ -319,6 +326,7 @@ fn rejection_at<const MIN: bool>(
     if let Some(i) = accepted {
         scratch.execute(i, n_pad, advisor, out);
     }
+    let accepted = accepted.map(|i| (i, scratch.score[i] == best_l));
     scan_outcome(accepted, n, learner, rng, out)
 }
 
@@ -344,6 +352,7 @@ pub fn gaussian_product(
         source: Source::Product,
         accepted_index: None,
         examined: 0,
+        accepted_argmax: false,
     }
 }
 
@@ -362,6 +371,7 @@ pub fn ppr(
             source: Source::Advisor,
             accepted_index: None,
             examined: 0,
+            accepted_argmax: false,
         }
     } else {
         learner_sample(learner, rng, out);
@@ -369,6 +379,7 @@ pub fn ppr(
             source: Source::Learner,
             accepted_index: None,
             examined: 0,
+            accepted_argmax: false,
         }
     }
 }

@@ -15,6 +15,7 @@ pub mod io;
 mod kernel;
 mod scale;
 mod snapshot;
+mod torchscript_meta;
 
 pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers};
 pub use advisor::{
@@ -25,6 +26,7 @@ pub use flat::FlatParams;
 pub use kernel::{KERNEL_ENV, describe as describe_kernel};
 pub use scale::ActionScale;
 pub use snapshot::{SnapshotError, SnapshotMeta, parse_bundle, read_bundle, write_bundle};
+pub use torchscript_meta::{METADATA_FILE, METADATA_FORMAT, METADATA_VERSION, TorchScriptMetadata};
 
 use std::sync::Mutex;
 

@@ -33,6 +33,57 @@ pub fn moving_average(values: &[f64], window: usize) -> Vec<f64> {
         .collect()
 }
 
+/// Pixels beside a chart for its legend, so that the legend never covers data.
+const LEGEND_WIDTH: u32 = 210;
+
+/// One legend row: a line (solid or dashed) in a colour, and its text.
+struct LegendEntry {
+    text: String,
+    color: RGBAColor,
+    dashed: bool,
+}
+
+impl LegendEntry {
+    fn line(text: &str, color: RGBAColor) -> Self {
+        Self {
+            text: text.to_owned(),
+            color,
+            dashed: false,
+        }
+    }
+    fn dashed(text: &str, color: RGBAColor) -> Self {
+        Self {
+            dashed: true,
+            ..Self::line(text, color)
+        }
+    }
+}
+
+/// The legend, drawn in its own area beside the chart (text wrapped to fit).
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    entries: &[LegendEntry],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let style = ("sans-serif", 13).into_text_style(area);
+    let mut y = 40;
+    for entry in entries {
+        let stroke = entry.color.stroke_width(2);
+        if entry.dashed {
+            for x in [4, 14] {
+                area.draw(&PathElement::new(vec![(x, y + 7), (x + 6, y + 7)], stroke))?;
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(4, y + 7), (24, y + 7)], stroke))?;
+        }
+        for line in wrap(&entry.text, 24) {
+            area.draw_text(&line, &style, (30, y))?;
+            y += 16;
+        }
+        y += 6;
+    }
+    Ok(())
+}
+
 /// Episode returns against environment steps, raw and smoothed, with optional vertical lines
 /// (e.g. the Self-Transfer switch) at the given steps.
 pub fn learning_curve(
@@ -48,6 +99,11 @@ pub fn learning_curve(
     }
     let window = (returns.len() / 20).clamp(1, 20);
     let smooth = moving_average(returns, window);
+    let smooth_label = if window == 1 {
+        "episode return".to_owned()
+    } else {
+        format!("moving mean over {window} episodes")
+    };
     let (x_max, mut y_min, mut y_max) = (
         steps.iter().cloned().fold(1.0, f64::max),
         returns.iter().cloned().fold(f64::INFINITY, f64::min),
@@ -57,9 +113,10 @@ pub fn learning_curve(
     y_min -= pad;
     y_max += pad;
 
-    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let mut chart = ChartBuilder::on(&root)
+    let (plot_area, legend_area) = root.split_horizontally(1000 - LEGEND_WIDTH);
+    let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(40)
@@ -70,6 +127,8 @@ pub fn learning_curve(
         .configure_mesh()
         .x_desc("environment steps")
         .y_desc("episode return")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.0}"))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
@@ -78,32 +137,34 @@ pub fn learning_curve(
             steps.iter().cloned().zip(returns.iter().cloned()),
             BLUE.mix(0.25),
         ))
-        .map_err(|e| anyhow!("{e}"))?
-        .label("episode return")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.mix(0.25)));
+        .map_err(|e| anyhow!("{e}"))?;
     chart
         .draw_series(LineSeries::new(
             steps.iter().cloned().zip(smooth),
             BLUE.stroke_width(2),
         ))
-        .map_err(|e| anyhow!("{e}"))?
-        .label(format!("moving mean ({window} episodes)"))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+        .map_err(|e| anyhow!("{e}"))?;
     for &m in markers {
         chart
-            .draw_series(LineSeries::new(
+            .draw_series(DashedLineSeries::new(
                 [(m, y_min), (m, y_max)],
+                6,
+                4,
                 RED.stroke_width(2),
             ))
             .map_err(|e| anyhow!("{e}"))?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
+    let mut legend = vec![
+        LegendEntry::line("each episode", BLUE.mix(0.25).to_rgba()),
+        LegendEntry::line(&smooth_label, BLUE.to_rgba()),
+    ];
+    if !markers.is_empty() {
+        legend.push(LegendEntry::dashed("advisor switch", RED.to_rgba()));
+    }
+    if window == 1 {
+        legend.remove(0);
+    }
+    draw_legend(&legend_area, &legend).map_err(|e| anyhow!("{e}"))?;
     root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
@@ -265,6 +326,9 @@ where
 {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
     let (lo, hi) = y_range(panel);
+    let (width, _) = area.dim_in_pixel();
+    let (area, legend_area) = area.split_horizontally(width.saturating_sub(LEGEND_WIDTH));
+    let area = &area;
     let x_max = panel
         .bands
         .iter()
@@ -304,14 +368,28 @@ where
             ))
             .map_err(e)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(e)?;
+    let mut legend: Vec<LegendEntry> = panel
+        .bands
+        .iter()
+        .map(|b| {
+            LegendEntry::line(
+                &format!("{} ({} seeds)", b.label, b.seeds),
+                color(b.color).to_rgba(),
+            )
+        })
+        .collect();
+    let mut switch_colors: Vec<usize> = panel.markers.iter().map(|&(_, c)| c).collect();
+    switch_colors.sort_unstable();
+    switch_colors.dedup();
+    for c in switch_colors {
+        let label = panel
+            .bands
+            .iter()
+            .find(|b| b.color == c)
+            .map_or("advisor switch".to_owned(), |b| format!("{}: advisor switch", b.label));
+        legend.push(LegendEntry::dashed(&label, color(c).to_rgba()));
+    }
+    draw_legend(&legend_area, &legend).map_err(e)?;
     Ok(())
 }
 
@@ -348,9 +426,7 @@ where
             b.mean.iter().enumerate().map(|(i, m)| (x(i), *m)),
             c.stroke_width(2),
         ))
-        .map_err(e)?
-        .label(format!("{} ({} seeds)", b.label, b.seeds))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        .map_err(e)?;
     Ok(())
 }
 

@@ -87,7 +87,7 @@ fn load_runs(runs: &[PathBuf], window: usize) -> Result<Loaded> {
             bail!("{} has no finished episode", run.display());
         }
         let returns: Vec<f64> = rows.iter().map(|r| r.episode_return).collect();
-        if cfg.method.intersection().is_some() && cfg.advisor.is_none() {
+        if cfg.method.self_transfers() && cfg.advisor.is_none() {
             let switch = cfg.self_transfer.advisor_episodes;
             let episode = switch as f64 + 0.5;
             if !loaded.switch_episodes.contains(&episode) {

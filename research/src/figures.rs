@@ -138,7 +138,7 @@ impl Report {
                 "env,method,seeds,episodes_common,final_return,final_ci95,auc,auc_ci95,gain_final,gain_final_ci95,p_final,gain_auc,gain_auc_ci95,p_auc\n",
             ),
             md: format!(
-                "# {}: summary\n\nFinal return: mean of each seed's last {FINAL_EPISODES} training episodes. AUC: mean return over the episodes that every run of the environment reached (1..E), i.e. the area under the learning curve divided by E. For Dual Policy Distillation (two learners) every number is the better learner's, as in the DPD paper, and the timeline counts both learners' episodes. Gains are against `{}`, with 95% Welch intervals and two-sided Welch t-test p-values. ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | final return | AUC (episodes 1..E) | gain final [95% CI] | p | gain AUC [95% CI] | p |\n|---|---|---|---|---|---|---|---|---|\n",
+                "# {}: summary\n\nFinal return: mean of each seed's last {FINAL_EPISODES} training episodes. AUC: mean return over the episodes that every run of the environment reached (1..E), i.e. the area under the learning curve divided by E. For Dual Policy Distillation (two learners) every number is the mean of its two learners' (the better one per seed would bias it upward), and the timeline counts both learners' episodes. Gains are against `{}`, with 95% Welch intervals and two-sided Welch t-test p-values. ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | final return | AUC (episodes 1..E) | gain final [95% CI] | p | gain AUC [95% CI] | p |\n|---|---|---|---|---|---|---|---|---|\n",
                 name, baseline
             ),
             windows: Vec::new(),
@@ -382,7 +382,7 @@ impl Report {
             &stem1,
             &format!("{name}: mean return over seeds"),
             &format!(
-                "Shaded: 95% Student-t interval of the mean across seeds. Each run is smoothed by a moving mean over the last W episodes (W = {windows}; dpd: the better learner's). Dashed: advisor switch."
+                "Shaded: 95% Student-t interval of the mean across seeds. Each run is smoothed by a moving mean over the last W episodes (W = {windows}; dpd: the mean of its two learners'). Dashed: advisor switch."
             ),
             &self.fig1,
         )?;

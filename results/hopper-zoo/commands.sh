@@ -28,7 +28,7 @@ for pt in runs/hopper-zoo-s0.pt runs/hopper-zoo-s1.pt runs/pyb-sb3-s0/actor.pt; 
   $B eval --env hopper+time --checkpoint $pt --episodes 10 --seed 100 --deterministic --json
   $P results/hopper-zoo/eval_on_pybullet.py $pt
 done
-$P results/hopper-zoo/plot_vs_pybullet.py results/hopper-zoo/vs-pybullet.png
+$P results/hopper-zoo/plot_vs_pybullet.py results/hopper-zoo/vs-pybullet-before-fix.png
 # Step-by-step: the PyBullet policy's first episode (seed 100) on both simulators.
 $B eval --env hopper+time --checkpoint runs/pyb-sb3-s0/actor.pt --episodes 1 --seed 100 --deterministic \
   --trace results/hopper-zoo/evals/sb3-s0-trace-on-rapier.csv

@@ -20,7 +20,7 @@ ax.plot(x, smooth(y), color="tab:orange", label="SB3 SAC + gSDE (the zoo's exact
 ax.axhline(1000, color="grey", lw=0.8, ls="--")
 ax.set_xlabel("environment steps")
 ax.set_ylabel("episode return (moving mean of 10 episodes)")
-ax.set_title("Hopper, 100k steps: our env stands, PyBullet's hops")
+ax.set_title("Hopper, 100k steps, before the foot-friction fix: our env stands, PyBullet's hops")
 ax.legend(fontsize=8, loc="upper left")
 ax.grid(alpha=0.3)
 fig.tight_layout()

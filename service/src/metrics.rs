@@ -4,6 +4,15 @@ use std::net::SocketAddr;
 
 use prometheus_client::registry::Registry;
 
+/// Registers `build_info{version="…"} 1`: which release a scraped process runs.
+pub fn register_build_info(registry: &mut Registry) {
+    let info = prometheus_client::metrics::info::Info::new(vec![(
+        "version",
+        env!("CARGO_PKG_VERSION"),
+    )]);
+    registry.register("build", "The selftransfer release this process runs", info);
+}
+
 /// The OpenMetrics text exposition of `registry`.
 pub fn encode(registry: &Registry) -> String {
     let mut text = String::new();

@@ -65,10 +65,12 @@ where
     health_reporter
         .set_service_status(grpc.name, tonic_health::ServingStatus::Serving)
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(selftransfer_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    // Both reflection versions: grpcurl before 1.8.8 and Python's stock client speak v1alpha.
+    let reflection_v1 = reflection(grpc.name)
         .build_v1()
+        .context("building the reflection service")?;
+    let reflection_v1alpha = reflection(grpc.name)
+        .build_v1alpha()
         .context("building the reflection service")?;
     let mut builder = connections::server_builder();
     if let Some(tls) = tls {
@@ -77,10 +79,34 @@ where
             .context("setting up TLS")?;
     }
     builder
-        .add_routes(grpc.routes.add_service(health).add_service(reflection))
+        .add_routes(
+            grpc.routes
+                .add_service(health)
+                .add_service(reflection_v1)
+                .add_service(reflection_v1alpha),
+        )
         .serve_with_incoming_shutdown(connections.incoming(listener), shutdown)
         .await
         .context("serving gRPC")
+}
+
+/// The services a server answers, as server reflection lists them.
+const STANDARD_SERVICES: [&str; 3] = [
+    "grpc.health.v1.Health",
+    "grpc.reflection.v1.ServerReflection",
+    "grpc.reflection.v1alpha.ServerReflection",
+];
+
+/// Server reflection that describes every selftransfer message but lists only the services this
+/// server answers: `service` and the standard ones.
+fn reflection(service: &str) -> tonic_reflection::server::Builder<'static> {
+    let builder = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(selftransfer_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .with_service_name(service);
+    STANDARD_SERVICES
+        .iter()
+        .fold(builder, |b, name| b.with_service_name(*name))
 }
 
 /// Binds `addr` and prints the one JSON line on stdout that says where `service` listens,

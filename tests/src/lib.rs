@@ -125,6 +125,45 @@ pub fn http_get(addr: &str, path: &str) -> String {
     text
 }
 
+/// Each metric family of a `/metrics` response (headers included) and its type, as the
+/// reference parser reads it: the OpenMetrics parser of Python's `prometheus_client`, which
+/// rejects what the format does not allow. `None` (and a line saying it was skipped) without
+/// `$SELFTRANSFER_PYTHON`, which `scripts/test` sets up.
+pub fn openmetrics_types(response: &str) -> Option<std::collections::BTreeMap<String, String>> {
+    let Some(python) = std::env::var_os("SELFTRANSFER_PYTHON") else {
+        eprintln!("SKIPPED: SELFTRANSFER_PYTHON is not set; the metrics were not parsed");
+        return None;
+    };
+    let body = response
+        .split_once("\r\n\r\n")
+        .map_or(response, |(_, body)| body);
+    const PARSE: &str = "import json, sys\n\
+        from prometheus_client.openmetrics.parser import text_string_to_metric_families\n\
+        families = text_string_to_metric_families(sys.stdin.read())\n\
+        print(json.dumps({f.name: f.type for f in families}))\n";
+    let mut child = Command::new(python)
+        .args(["-c", PARSE])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting the Python metrics parser");
+    use std::io::Write;
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(body.as_bytes())
+        .expect("writing to the parser");
+    let out = child.wait_with_output().expect("the parser's output");
+    assert!(
+        out.status.success(),
+        "the OpenMetrics parser refused the exposition: {}\n{body}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(serde_json::from_slice(&out.stdout).expect("the parser's JSON"))
+}
+
 /// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing running.
 pub struct KillOnDrop(pub Child);
 

@@ -598,12 +598,40 @@ async fn health_reflection_and_metrics_are_served() {
     let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
         panic!("expected a service list");
     };
-    let names: Vec<_> = list.service.iter().map(|s| s.name.as_str()).collect();
-    assert!(
-        names.contains(&"selftransfer.v1.AdvisorService"),
-        "{names:?}"
+    let mut names: Vec<_> = list.service.iter().map(|s| s.name.as_str()).collect();
+    names.sort_unstable();
+    assert_eq!(
+        names,
+        [
+            "grpc.health.v1.Health",
+            "grpc.reflection.v1.ServerReflection",
+            "grpc.reflection.v1alpha.ServerReflection",
+            "selftransfer.v1.AdvisorService",
+        ],
+        "the services this server answers, and only those"
     );
-    assert!(names.contains(&"grpc.health.v1.Health"), "{names:?}");
+
+    // The older reflection version, which grpcurl before 1.8.8 and Python's stock client use.
+    use tonic_reflection::pb::v1alpha as alpha;
+    let mut reflection = alpha::server_reflection_client::ServerReflectionClient::new(channel.clone());
+    let request = alpha::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
+            "selftransfer.v1.AdvisorService".into(),
+        )),
+    };
+    let mut replies = reflection
+        .server_reflection_info(tokio_stream::iter([request]))
+        .await
+        .unwrap()
+        .into_inner();
+    let reply = replies.message().await.unwrap().unwrap();
+    let Some(alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(files)) =
+        reply.message_response
+    else {
+        panic!("expected the file that defines AdvisorService: {reply:?}");
+    };
+    assert!(!files.file_descriptor_proto.is_empty());
 
     let mut c = AdvisorServiceClient::new(channel);
     c.intersect(query(3, pb::IntersectionMethod::Sampled, None))
@@ -630,6 +658,17 @@ async fn health_reflection_and_metrics_are_served() {
         text.contains("selftransfer_advisor_batch_states_bucket"),
         "{text}"
     );
+    if let Some(types) = selftransfer_e2e::openmetrics_types(&text) {
+        for (family, kind) in [
+            ("selftransfer_advisor_requests", "counter"),
+            ("selftransfer_advisor_states", "counter"),
+            ("selftransfer_advisor_latency_seconds", "histogram"),
+            ("selftransfer_advisor_version", "gauge"),
+            ("selftransfer_advisor_build", "info"),
+        ] {
+            assert_eq!(types.get(family).map(String::as_str), Some(kind), "{family}: {types:?}");
+        }
+    }
 }
 
 /// `bench advisor` (its own in-process server on a loopback port): closed loop, then a fixed

@@ -179,7 +179,27 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
         text.contains("selftransfer_learner_live_actors 2"),
         "{text}"
     );
+    assert!(!text.contains("NaN"), "{text}");
+    if let Some(types) = selftransfer_e2e::openmetrics_types(&text) {
+        for (family, kind) in [
+            ("selftransfer_learner_env_steps", "counter"),
+            ("selftransfer_learner_episodes", "counter"),
+            ("selftransfer_learner_updates", "counter"),
+            ("selftransfer_learner_dropped_transitions", "counter"),
+            ("selftransfer_learner_fallback_steps", "counter"),
+            ("selftransfer_learner_connections", "counter"),
+            ("selftransfer_learner_advisor_version", "gauge"),
+            ("selftransfer_learner_live_actors", "gauge"),
+            ("selftransfer_learner_build", "info"),
+        ] {
+            assert_eq!(types.get(family).map(String::as_str), Some(kind), "{family}: {types:?}");
+        }
+    }
     let text = selftransfer_e2e::http_get(&actor_metrics, "/metrics");
+    if let Some(types) = selftransfer_e2e::openmetrics_types(&text) {
+        assert_eq!(types["selftransfer_actor_steps"], "counter", "{types:?}");
+        assert_eq!(types["selftransfer_actor_build"], "info", "{types:?}");
+    }
     let steps: f64 = text
         .lines()
         .find_map(|l| l.strip_prefix("selftransfer_actor_steps_total "))

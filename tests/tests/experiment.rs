@@ -99,12 +99,19 @@ fn a_grid_runs_resumes_and_plots() {
     assert_eq!(dsum["learners"][0]["env_steps"], 300);
     assert_eq!(dsum["learners"][1]["env_steps"], 300);
     let merged = std::fs::read_to_string(dpd.join("metrics.csv")).unwrap();
-    let learners: Vec<&str> = merged
-        .lines()
-        .skip(1)
-        .map(|l| l.rsplit(',').next().unwrap())
+    let mut rows = csv::Reader::from_reader(merged.as_bytes());
+    let learner = rows.headers().unwrap().iter().position(|h| h == "learner").unwrap();
+    let learners: Vec<String> = rows
+        .records()
+        .map(|r| r.unwrap()[learner].to_owned())
         .collect();
     assert_eq!(learners, ["0", "1"], "one 200-step episode each:\n{merged}");
+
+    // A finished run as results/ commits it, its small files only (no checkpoints, no
+    // TensorBoard events), is done too: a grid continues on another machine.
+    let committed = out.join("pendulum/sac/seed1");
+    std::fs::remove_dir_all(committed.join("checkpoints")).unwrap();
+    std::fs::remove_dir_all(committed.join("tb")).unwrap();
 
     // A second invocation skips every finished run.
     let again = stdout_json(&run_ok(&args));

@@ -89,6 +89,34 @@ fn st_pi_switches_at_episode_i_and_the_advisor_shapes_actions() {
     assert_eq!(rows[7][5].parse::<f64>().unwrap(), 1.0);
 }
 
+/// The reset-only control: the same freeze and reset at episode I as st-pi, then the fresh
+/// agent acts alone. Until the reset it is plain SAC, episode for episode.
+#[test]
+fn st_reset_freezes_and_resets_without_advice() {
+    let dir = tempfile::tempdir().unwrap();
+    let (reset, sac) = (dir.path().join("reset"), dir.path().join("sac"));
+    train(&reset, "st-reset", "1200", &[]);
+    train(&sac, "sac", "1200", &[]);
+    let (rows, plain) = (read_rows(&reset), read_rows(&sac));
+    assert_eq!(rows.len(), 6);
+    for (i, r) in rows.iter().enumerate() {
+        let share: f64 = r[5].parse().unwrap();
+        let version: u32 = r[7].parse().unwrap();
+        assert_eq!(share, 0.0, "episode {i}: no advice");
+        assert_eq!(&r[6], "", "episode {i}");
+        assert_eq!(version, u32::from(i >= 2), "episode {i}: the freeze after episode 2");
+    }
+    assert_eq!(&rows[0][2], &plain[0][2], "plain SAC before the reset");
+    assert_eq!(&rows[1][2], &plain[1][2], "plain SAC before the reset");
+    assert_ne!(
+        rows[2..].iter().map(|r| &r[2]).collect::<Vec<_>>(),
+        plain[2..].iter().map(|r| &r[2]).collect::<Vec<_>>(),
+        "the fresh agent acts with new networks"
+    );
+    let latest = reset.join("checkpoints/step-0000001200");
+    assert!(latest.join("advisor.st").is_file(), "the frozen actor is kept");
+}
+
 #[test]
 fn ppr_reuses_the_advisor_about_psi_of_the_time() {
     let dir = tempfile::tempdir().unwrap();

@@ -60,6 +60,12 @@ fn a_run_leaves_every_artifact_and_evaluates() {
     let rows = metrics(&out);
     assert_eq!(rows.len(), 5);
     assert!(rows.iter().all(|r| &r[3] == "200"));
+    // Pendulum never terminates: every episode is cut by the time limit.
+    let mut reader = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
+    let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_owned).collect();
+    let column = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (terminated, truncated) = (column("terminated"), column("truncated"));
+    assert!(rows.iter().all(|r| &r[terminated] == "false" && &r[truncated] == "true"));
     let diag = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
     assert!(diag.starts_with("update,step,critic_loss,actor_loss,alpha_loss,alpha,entropy,q_mean"));
     assert_eq!(diag.lines().count(), 1 + 900 / 50);
@@ -76,10 +82,9 @@ fn a_run_leaves_every_artifact_and_evaluates() {
         "{ckpts:?}"
     );
 
+    // No --env: the run folder's config.toml says pendulum.
     let eval = stdout_json(&run_ok(&[
         "eval",
-        "--env",
-        "pendulum",
         "--checkpoint",
         out.to_str().unwrap(),
         "--episodes",
@@ -101,13 +106,20 @@ fn a_run_leaves_every_artifact_and_evaluates() {
         "--out",
         pt.to_str().unwrap(),
     ]);
+    // The module carries its metadata, and eval reads the environment from it.
+    let pt_copy = dir.path().join("elsewhere.pt");
+    std::fs::copy(&pt, &pt_copy).unwrap();
+    let meta = selftransfer_policy::TorchScriptMetadata::read(&pt_copy)
+        .unwrap()
+        .expect("metadata in the exported module");
+    assert_eq!(meta.env.as_deref(), Some("pendulum"));
+    assert_eq!((meta.obs_dim, meta.act_dim), (3, 1));
+    assert_eq!((meta.action_low.clone(), meta.action_high.clone()), (vec![-2.0], vec![2.0]));
     let trace = dir.path().join("trace.csv");
     let eval_pt = stdout_json(&run_ok(&[
         "eval",
-        "--env",
-        "pendulum",
         "--checkpoint",
-        pt.to_str().unwrap(),
+        pt_copy.to_str().unwrap(),
         "--episodes",
         "2",
         "--deterministic",
@@ -120,11 +132,25 @@ fn a_run_leaves_every_artifact_and_evaluates() {
     let header: Vec<String> = steps.headers().unwrap().iter().map(str::to_owned).collect();
     assert_eq!(
         header,
-        ["episode", "t", "reward", "obs0", "obs1", "obs2", "action0"]
+        [
+            "episode",
+            "t",
+            "reward",
+            "terminated",
+            "truncated",
+            "obs0",
+            "obs1",
+            "obs2",
+            "action0"
+        ]
     );
     let steps: Vec<csv::StringRecord> = steps.records().map(Result::unwrap).collect();
     assert_eq!(steps.len(), 400);
     assert_eq!((&steps[399][0], &steps[399][1]), ("1", "199"));
+    // Only each episode's last step is truncated; no step terminates.
+    let cut: Vec<usize> = (0..400).filter(|&i| &steps[i][4] == "true").collect();
+    assert_eq!(cut, [199, 399]);
+    assert!(steps.iter().all(|r| &r[3] == "false"));
     let traced: f64 = steps[..200]
         .iter()
         .map(|r| r[2].parse::<f64>().unwrap())
@@ -197,8 +223,9 @@ fn a_run_leaves_every_artifact_and_evaluates() {
 fn resume_gives_the_counters_of_an_uninterrupted_run() {
     let dir = tempfile::tempdir().unwrap();
     let (whole, split) = (dir.path().join("whole"), dir.path().join("split"));
-    let a = train(&whole, "1200", &[]);
-    train(&split, "800", &[]);
+    let eval = ["--eval-every-steps", "400", "--eval-episodes", "2"];
+    let a = train(&whole, "1200", &eval);
+    train(&split, "800", &eval);
     let b = stdout_json(&run_ok(&[
         "train",
         "--resume",
@@ -217,6 +244,128 @@ fn resume_gives_the_counters_of_an_uninterrupted_run() {
     }
     // The first episodes, before the interruption, are bit-identical: same seeds, same data.
     assert_eq!(&ra[0][2], &rb[0][2]);
+
+    // The learner's evaluations: at 400, 800 and the last step, once each, the resume
+    // included; those before the interruption are the same numbers.
+    let evaluations = |run: &Path| -> Vec<csv::StringRecord> {
+        let mut r = csv::Reader::from_path(run.join("evaluations.csv")).unwrap();
+        assert_eq!(
+            r.headers().unwrap().iter().collect::<Vec<_>>(),
+            ["step", "episode", "mean_return", "std_return", "mean_length", "episodes", "returns"]
+        );
+        r.records().map(Result::unwrap).collect()
+    };
+    let (ea, eb) = (evaluations(&whole), evaluations(&split));
+    let steps = |e: &[csv::StringRecord]| e.iter().map(|r| r[0].to_owned()).collect::<Vec<_>>();
+    assert_eq!(steps(&ea), ["400", "800", "1200"]);
+    assert_eq!(steps(&eb), steps(&ea));
+    assert_eq!(ea[..2], eb[..2]);
+    for r in &ea {
+        assert_eq!(&r[5], "2");
+        assert_eq!(r[6].split(';').count(), 2);
+        assert_eq!(&r[4], "200", "deterministic pendulum episodes run to the limit");
+    }
+}
+
+/// Every event of a run's TensorBoard folder, file by file in name order (TensorBoard's order).
+fn tensorboard_events(run: &Path) -> Vec<selftransfer_proto::tensorboard::Event> {
+    use prost::Message;
+    let mut paths: Vec<_> = std::fs::read_dir(run.join("tb"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    paths.sort();
+    let mut events = Vec::new();
+    for path in paths {
+        let bytes = std::fs::read(path).unwrap();
+        let mut rest = &bytes[..];
+        while !rest.is_empty() {
+            let len = u64::from_le_bytes(rest[..8].try_into().unwrap()) as usize;
+            events.push(selftransfer_proto::tensorboard::Event::decode(&rest[12..12 + len]).unwrap());
+            rest = &rest[16 + len..];
+        }
+    }
+    events
+}
+
+/// A run stopped after its last checkpoint (its newest checkpoint removed: the folder as
+/// `kill -9` leaves it, with metrics and events past the checkpoint on disk) and resumed: the
+/// CSV and the TensorBoard events hold each step once, the restart is marked as TensorBoard
+/// expects, and the switch, the advice scalars and the configuration are there.
+#[test]
+fn a_resumed_run_has_each_step_once_in_tensorboard() {
+    use selftransfer_proto::tensorboard::event::What;
+    use selftransfer_proto::tensorboard::summary::value::Value;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    train(&out, "1200", &["--method", "st-pi", "--advisor-episodes", "3", "--candidates", "64"]);
+    let newest = out.join("checkpoints/step-0000001200");
+    std::fs::remove_dir_all(&newest).unwrap();
+    let before = tensorboard_events(&out);
+    let returns_before = before
+        .iter()
+        .filter(|e| e.step > 800)
+        .filter(|e| matches!(&e.what, Some(What::Summary(s)) if s.value.iter().any(|v| v.tag == "charts/episode_return")))
+        .count();
+    assert!(returns_before > 0, "events past the checkpoint at 800 are on disk");
+
+    stdout_json(&run_ok(&[
+        "train",
+        "--resume",
+        out.to_str().unwrap(),
+        "--steps",
+        "1600",
+        "--json",
+    ]));
+    let rows = metrics(&out);
+    let steps: Vec<u64> = rows.iter().map(|r| r[1].parse().unwrap()).collect();
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+
+    let events = tensorboard_events(&out);
+    let mut seen = std::collections::BTreeMap::<(String, i64), usize>::new();
+    let mut starts = Vec::new();
+    let mut texts = Vec::new();
+    for e in &events {
+        match &e.what {
+            Some(What::Summary(s)) => {
+                for v in &s.value {
+                    *seen.entry((v.tag.clone(), e.step)).or_default() += 1;
+                    if let Some(Value::Tensor(t)) = &v.value {
+                        texts.push((v.tag.clone(), String::from_utf8_lossy(&t.string_val[0]).into_owned()));
+                    }
+                }
+            }
+            Some(What::SessionLog(log)) => starts.push((e.step, log.status)),
+            _ => {}
+        }
+    }
+    let twice: Vec<_> = seen.iter().filter(|(k, n)| **n > 1 && k.0 != "config").collect();
+    assert!(twice.is_empty(), "steps written twice: {twice:?}");
+    assert_eq!(starts, [(801, 1)], "SessionLog START at the first new step");
+    let returns: Vec<i64> = seen
+        .keys()
+        .filter(|(tag, _)| tag == "charts/episode_return")
+        .map(|(_, step)| *step)
+        .collect();
+    assert_eq!(returns.len(), rows.len(), "one return per metrics.csv row");
+    for tag in ["charts/advisor_share", "charts/advisor_version", "charts/mean_accepted_index"] {
+        assert!(seen.keys().any(|(t, _)| t == tag), "{tag}");
+    }
+    let generations: Vec<f32> = events
+        .iter()
+        .filter_map(|e| match &e.what {
+            Some(What::Summary(s)) => s.value.iter().find(|v| v.tag == "charts/advisor_version"),
+            _ => None,
+        })
+        .filter_map(|v| match v.value {
+            Some(Value::SimpleValue(x)) => Some(x),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(generations.first(), Some(&0.0));
+    assert_eq!(generations.last(), Some(&1.0), "the switch shows as a step to 1");
+    assert!(texts.iter().any(|(tag, t)| tag == "config" && t.contains("st-pi")), "{texts:?}");
+    assert!(texts.iter().any(|(tag, _)| tag == "self_transfer"), "{texts:?}");
 }
 
 #[test]
@@ -233,6 +382,8 @@ fn bad_input_is_a_clear_error() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("nothing-here"), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+    assert_eq!(err.matches("os error 2").count(), 1, "said once: {err}");
 
     let bogus = dir.path().join("bogus.st");
     std::fs::write(&bogus, b"not a snapshot").unwrap();
@@ -249,6 +400,9 @@ fn bad_input_is_a_clear_error() {
         err.contains("not a selftransfer snapshot, and not loadable as TorchScript"),
         "{err}"
     );
+    assert!(!err.contains("Exception raised from"), "no C++ backtrace: {err}");
+    assert!(err.lines().count() <= 2, "{err}");
+    assert!(!err.contains("\x1b["), "no colour codes off a terminal: {err}");
 
     let out = run(&[
         "train",

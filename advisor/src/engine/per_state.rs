@@ -62,6 +62,7 @@ pub(super) fn intersect_answer(
             .map(|o| o.accepted_index.map_or(-1, |i| i as i32))
             .collect(),
         examined: outcomes.iter().map(|o| o.examined).collect(),
+        accepted_argmax: outcomes.iter().map(|o| o.accepted_argmax).collect(),
         version,
     }
 }

@@ -56,6 +56,8 @@ pub struct AdvisorBenchArgs {
     /// Accepted for symmetry; output is always JSON lines.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub tls: crate::tls::ClientTlsArgs,
 }
 
 // The flags of `bench intersect`.
@@ -133,6 +135,7 @@ pub fn run(command: Command) -> Result<()> {
 }
 
 fn bench_advisor(args: AdvisorBenchArgs) -> Result<()> {
+    args.tls.apply()?;
     let mut engine = selftransfer_advisor::EngineConfig {
         max_batch_wait: std::time::Duration::from_micros(args.batch_wait_us),
         ..Default::default()

@@ -20,6 +20,17 @@ pub enum Preset {
     Zoo,
 }
 
+impl Preset {
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Sb3 => "sb3",
+            Self::Zoo => "zoo",
+        }
+    }
+}
+
 impl std::str::FromStr for Preset {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
@@ -80,6 +91,17 @@ pub enum Backward {
     Auto,
     Autograd,
     Manual,
+}
+
+impl Backward {
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Autograd => "autograd",
+            Self::Manual => "manual",
+        }
+    }
 }
 
 impl std::str::FromStr for Backward {

@@ -6,9 +6,15 @@
 //! with deterministic actions a_S = tanh(mu_S(s)), a_T = tanh(mu_T(s)) (in the [-1, 1] action
 //! space the critics and the replay buffer use):
 //!
-//!   xi_b = Q_T(s_b, a_T) - Q_S(s_b, a_S)              (Q: the minimum of the twin critics)
+//!   xi_b = Q_T(s_b, a_T) - Q_S(s_b, a_T)              (Q: the minimum of the twin critics)
 //!   w_b  = clip(exp(beta xi_b), 0.01, 100),   w~_b = w_b / mean_b(w_b)
 //!   L    = mean_b w~_b || tanh(mu_S(s_b)) - a_T ||^2
+//!
+//! The student's critic is read at the teacher's action, as in the DPD code (`dis_train` in
+//! kiminh/dual-policy-distillation, baselines/dpd_ddpg/ddpg.py); `student_q = "own-action"`
+//! reads it at the student's own action a_S instead. The DPD code normalises the weights by
+//! their sum and averages the squared error over action dimensions; the mean and the sum here
+//! differ from it by the constant factor act_dim, which Adam's step size does not see.
 //!
 //! Only the student's actor gets a gradient; both critics and the teacher's actor are read
 //! under no_grad. The squared error on the squashed mean is DPD's deterministic-policy loss
@@ -30,6 +36,48 @@ pub struct DpdConfig {
     pub batch_size: usize,
     /// Learning rate of the distillation optimiser (`None`: the actor's).
     pub lr: Option<f64>,
+    /// Where the student's critic is read in the advantage xi (DPD code: the teacher's
+    /// action). A file without the field predates the option and meant `own-action`.
+    #[serde(default = "StudentQ::before_the_option")]
+    pub student_q: StudentQ,
+}
+
+/// The action at which the student's critic is read in the distillation weight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StudentQ {
+    /// Q_S(s, a_T): how much better the teacher's action is, by both critics' judgement of it
+    /// (the DPD code).
+    TeacherAction,
+    /// Q_S(s, a_S): the teacher's value of its action against the student's of its own.
+    OwnAction,
+}
+
+impl StudentQ {
+    fn before_the_option() -> Self {
+        Self::OwnAction
+    }
+
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::TeacherAction => "teacher-action",
+            Self::OwnAction => "own-action",
+        }
+    }
+}
+
+impl std::str::FromStr for StudentQ {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "teacher-action" => Ok(Self::TeacherAction),
+            "own-action" => Ok(Self::OwnAction),
+            _ => Err(format!(
+                "unknown student-q {s:?}: expected teacher-action or own-action"
+            )),
+        }
+    }
 }
 
 impl Default for DpdConfig {
@@ -38,6 +86,7 @@ impl Default for DpdConfig {
             beta: 1.0,
             batch_size: 512,
             lr: None,
+            student_q: StudentQ::TeacherAction,
         }
     }
 }
@@ -174,13 +223,14 @@ impl Distiller {
     /// One step of L on a teacher batch.
     pub fn step(&mut self, student: &mut Sac, teacher: &TeacherBatch) -> DistillStats {
         let obs = &teacher.obs;
-        // One student forward: with gradients for the loss, detached for its own Q.
+        // One student forward, with gradients for the loss; its critic is read under no_grad.
         let a_student = student.actor.forward(obs).0.tanh();
         let q_s = tch::no_grad(|| {
-            student
-                .critic
-                .forward(obs, &a_student.detach())
-                .amin(0, false)
+            let at = match self.config.student_q {
+                StudentQ::TeacherAction => teacher.action.shallow_clone(),
+                StudentQ::OwnAction => a_student.detach(),
+            };
+            student.critic.forward(obs, &at).amin(0, false)
         });
         let weights = distillation_weights(&teacher.q, &q_s, self.config.beta);
         let loss = distillation_loss(&a_student, &teacher.action, &weights);
@@ -330,5 +380,32 @@ mod tests {
         assert!(a.equal(&t_actor) && c.equal(&t_critic) && t.equal(&t_target));
         assert!(student.critic.params.flat.equal(&s_critic0));
         assert!(!student.actor.params.flat.equal(&s_actor0));
+    }
+
+    /// With the two critics equal, reading the student's critic at the teacher's action (the
+    /// DPD code) finds no advantage anywhere; reading it at the student's own action finds
+    /// the teacher better on some states and worse on others.
+    #[test]
+    fn the_student_q_is_read_where_configured() {
+        let teacher = sac(2);
+        let obs = tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)));
+        let teacher_better = |student_q: StudentQ| {
+            let mut student = sac(1);
+            tch::no_grad(|| student.critic.params.flat.copy_(&teacher.critic.params.flat));
+            let config = DpdConfig {
+                student_q,
+                ..DpdConfig::default()
+            };
+            let mut d = Distiller::new(config, &student);
+            d.step(&mut student, &TeacherBatch::label(&teacher, obs.shallow_clone()))
+                .teacher_better
+        };
+        assert_eq!(teacher_better(StudentQ::TeacherAction), 0.0);
+        let own = teacher_better(StudentQ::OwnAction);
+        assert!(own > 0.0 && own < 1.0, "{own}");
+        assert_eq!(DpdConfig::default().student_q, StudentQ::TeacherAction);
+        // A config written before the option read as what it meant then.
+        let old: DpdConfig = toml::from_str("beta = 1.0\nbatch_size = 512").unwrap();
+        assert_eq!(old.student_q, StudentQ::OwnAction);
     }
 }

@@ -18,7 +18,7 @@ mod self_transfer;
 pub use adam::Adam;
 pub use config::{Backward, Preset, SacConfig};
 pub use critic::TwinCritic;
-pub use dpd::{DistillStats, Distiller, DpdConfig, TeacherBatch};
+pub use dpd::{DistillStats, Distiller, DpdConfig, StudentQ, TeacherBatch};
 pub use learner::{Counters, Learner};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use sac::{Sac, UpdateStats};

@@ -365,6 +365,7 @@ impl Core {
                     ActionSource::Learner
                 },
                 None,
+                false,
             );
             episode_return += f64::from(episode.rewards[i]);
             let updates_before = self.trainer.learner.counters.updates;
@@ -373,9 +374,10 @@ impl Core {
             self.distill(made);
             self.serve_partner();
         }
-        let switched = self
-            .trainer
-            .end_episode(episode_return, episode.len() as u32, &advice)?;
+        let terminated = episode.terminated.last().copied().unwrap_or(false);
+        let switched =
+            self.trainer
+                .end_episode(episode_return, episode.len() as u32, terminated, &advice)?;
         self.last_return = episode_return;
         if switched {
             self.push_advisor()?;

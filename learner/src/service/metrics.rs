@@ -1,33 +1,64 @@
-//! The learner's Prometheus metrics: its `Status` counters as gauges, on `GET /metrics` with
-//! `--metrics-listen`.
+//! The learner's Prometheus metrics: its `Status` on `GET /metrics` with `--metrics-listen`,
+//! monotonic counts as counters (`…_total`), levels as gauges, with `build_info` and its
+//! connection counts.
 
 use std::sync::atomic::AtomicU64;
 
+use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::Registry;
 use selftransfer_proto::v1 as pb;
 use selftransfer_service::Connections;
-use selftransfer_service::metrics::encode;
+use selftransfer_service::metrics::{encode, register_build_info};
 
 type FloatGauge = Gauge<f64, AtomicU64>;
 
-/// The learner's counters (its `Status`) as gauges, and its connection counts, rendered at
-/// each scrape.
+/// The learner's `Status` as Prometheus metrics, rendered at each scrape. A value that does not
+/// exist yet (the return before the first episode) is left out rather than exported as NaN.
 pub fn learner_text(s: &pb::StatusResponse, connections: &Connections) -> String {
     let mut registry = Registry::with_prefix("selftransfer_learner");
+    register_build_info(&mut registry);
     connections.register(&mut registry);
-    let mut gauge = |name: &str, help: &str, value: f64| {
-        let g = FloatGauge::default();
-        g.set(value);
-        registry.register(name, help, g);
+    let mut counter = |name: &str, help: &str, value: u64| {
+        let c = Counter::<u64>::default();
+        c.inc_by(value);
+        registry.register(name, help, c);
     };
-    gauge(
-        "env_steps",
-        "Environment steps inserted",
-        s.env_steps as f64,
+    counter("env_steps", "Environment steps inserted", s.env_steps);
+    counter("episodes", "Completed episodes", s.episodes);
+    counter("updates", "Gradient updates done", s.updates);
+    counter(
+        "duplicate_batches",
+        "Retried batches recognised and not inserted again",
+        s.duplicate_batches,
     );
-    gauge("episodes", "Completed episodes", s.episodes as f64);
-    gauge("updates", "Gradient updates done", s.updates as f64);
+    counter(
+        "dropped_transitions",
+        "Transitions of dead actors' unfinished episodes, dropped",
+        s.dropped_transitions,
+    );
+    counter(
+        "fallback_steps",
+        "Steps actors took with their own policy while the advisor was unreachable",
+        s.fallback_steps,
+    );
+    counter(
+        "distill_steps",
+        "Dual Policy Distillation steps taken (method dpd)",
+        s.distill_steps,
+    );
+    counter(
+        "distill_skipped",
+        "Gradient updates that found no partner batch ready (method dpd)",
+        s.distill_skipped,
+    );
+    let mut gauge = |name: &str, help: &str, value: f64| {
+        if value.is_finite() {
+            let g = FloatGauge::default();
+            g.set(value);
+            registry.register(name, help, g);
+        }
+    };
     gauge(
         "advisor_version",
         "Version of the advisor (Self-Transfer generation)",
@@ -54,39 +85,14 @@ pub fn learner_text(s: &pb::StatusResponse, connections: &Connections) -> String
         f64::from(s.live_actors),
     );
     gauge(
-        "duplicate_batches",
-        "Retried batches recognised and not inserted again",
-        s.duplicate_batches as f64,
-    );
-    gauge(
-        "dropped_transitions",
-        "Transitions of dead actors' unfinished episodes, dropped",
-        s.dropped_transitions as f64,
-    );
-    gauge(
-        "fallback_steps",
-        "Steps actors took with their own policy while the advisor was unreachable",
-        s.fallback_steps as f64,
-    );
-    gauge(
         "mean_policy_lag",
         "Mean policy versions between the learner and ingested transitions",
         s.mean_policy_lag,
     );
     gauge(
         "last_episode_return",
-        "Return of the most recent episode",
+        "Return of the most recent episode (absent before the first)",
         s.last_episode_return,
-    );
-    gauge(
-        "distill_steps",
-        "Dual Policy Distillation steps taken (method dpd)",
-        s.distill_steps as f64,
-    );
-    gauge(
-        "distill_skipped",
-        "Gradient updates that found no partner batch ready (method dpd)",
-        s.distill_skipped as f64,
     );
     gauge(
         "partner_env_steps",
@@ -101,29 +107,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn learner_text_holds_each_counter() {
+    fn counts_are_counters_and_levels_gauges() {
         let connections = Connections::default();
         let text = learner_text(
             &pb::StatusResponse {
                 env_steps: 1234,
                 advisor_version: 1,
                 live_actors: 2,
+                last_episode_return: f64::NAN,
                 ..Default::default()
             },
             &connections,
         );
-        assert!(
-            text.contains("selftransfer_learner_env_steps 1234.0"),
-            "{text}"
-        );
-        assert!(
-            text.contains("selftransfer_learner_advisor_version 1.0"),
-            "{text}"
-        );
-        assert!(
-            text.contains("selftransfer_learner_live_actors 2.0"),
-            "{text}"
-        );
+        for line in [
+            "# TYPE selftransfer_learner_env_steps counter",
+            "selftransfer_learner_env_steps_total 1234",
+            "# TYPE selftransfer_learner_advisor_version gauge",
+            "selftransfer_learner_advisor_version 1.0",
+            "selftransfer_learner_live_actors 2.0",
+            "# TYPE selftransfer_learner_build info",
+        ] {
+            assert!(text.lines().any(|l| l == line), "{line:?} in\n{text}");
+        }
+        assert!(!text.contains("last_episode_return"), "{text}");
+        assert!(!text.contains("NaN"), "{text}");
         assert!(text.trim_end().ends_with("# EOF"));
     }
 }

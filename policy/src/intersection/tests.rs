@@ -625,3 +625,36 @@ fn scratch_reuse_keeps_buffers_and_odd_sizes_work() {
     );
     assert_eq!(caps, (scratch.normals.capacity(), scratch.score.capacity()));
 }
+
+/// `accepted_argmax` marks the candidate whose possibility is 1. With one candidate it is
+/// every accepted one; with a learner as broad as the advisor the scan stops long before the
+/// argmax (the first candidates' possibilities are about 0.7); with a learner far narrower
+/// than the advisor every candidate but the few near its mean is rejected.
+#[test]
+fn accepted_argmax_marks_the_learners_best_candidate() {
+    let argmax_share = |l_std: f32, n: usize| {
+        let (l_mean, l_ls, a_mean, a_ls) = ([0.0f32], [l_std.ln()], [0.0f32], [0.3f32.ln()]);
+        let (_, outcomes) = run(
+            Method::Sampled,
+            g(&l_mean, &l_ls),
+            g(&a_mean, &a_ls),
+            n,
+            2000,
+        );
+        let accepted: Vec<&Outcome> = outcomes
+            .iter()
+            .filter(|o| o.accepted_index.is_some())
+            .collect();
+        assert!(outcomes.iter().all(|o| o.accepted_index.is_some() || !o.accepted_argmax));
+        accepted.iter().filter(|o| o.accepted_argmax).count() as f64 / accepted.len() as f64
+    };
+    assert_eq!(argmax_share(0.3, 1), 1.0);
+    let broad = argmax_share(0.3, 4096);
+    assert!(broad < 0.01, "learner as broad as the advisor: {broad}");
+    // About ten candidates fall within 3 learner deviations of its mean at 1000x (share near
+    // 0.25 in a simulation of Algorithm 1); about one at 10,000x (share near 0.9).
+    let narrower = argmax_share(0.0003, 4096);
+    assert!((0.1..0.45).contains(&narrower), "learner 1000x narrower: {narrower}");
+    let narrowest = argmax_share(0.00003, 4096);
+    assert!(narrowest > 0.8, "learner 10,000x narrower: {narrowest}");
+}

@@ -36,25 +36,27 @@ impl SeedRun {
             .unzip()
     }
 
-    /// Per episode, the moving mean over `window` episodes; for two learners, the better of
-    /// the two learners' own moving means at that point of the combined timeline (a learner
-    /// with no episode yet does not count).
+    /// Per episode, the moving mean over `window` episodes; for two learners, the mean of the
+    /// two learners' own moving means at that point of the combined timeline (a learner with
+    /// no episode yet does not count). The mean, not the better of the two: picking the better
+    /// learner per seed would bias Dual Policy Distillation upward.
     pub(super) fn smoothed(&self, window: usize) -> Vec<f64> {
         if !self.two_learners() {
             return moving_average(&self.returns, window);
         }
-        let mut best = vec![f64::NEG_INFINITY; self.returns.len()];
+        let (mut sum, mut count) = (vec![0.0; self.returns.len()], vec![0u32; self.returns.len()]);
         for k in 0..2 {
             let (at, returns) = self.of_learner(k);
             let smooth = moving_average(&returns, window);
             for (j, &i) in at.iter().enumerate() {
                 let until = at.get(j + 1).copied().unwrap_or(self.returns.len());
-                for b in &mut best[i..until] {
-                    *b = b.max(smooth[j]);
+                for p in i..until {
+                    sum[p] += smooth[j];
+                    count[p] += 1;
                 }
             }
         }
-        best
+        sum.iter().zip(&count).map(|(s, &c)| s / f64::from(c.max(1))).collect()
     }
 
     /// At each step of `grid`, the smoothed return of the last episode that had ended by then
@@ -70,7 +72,7 @@ impl SeedRun {
     }
 
     /// The run's final return (mean of its last episodes) and its mean return over the first
-    /// `horizon` episodes of the timeline; for two learners, those of the better learner.
+    /// `horizon` episodes of the timeline; for two learners, the mean of the two learners'.
     fn final_and_auc(&self, horizon: usize) -> (f64, f64) {
         let stats = |returns: &[f64], head: usize| {
             let tail = &returns[returns.len().saturating_sub(FINAL_EPISODES)..];
@@ -83,12 +85,12 @@ impl SeedRun {
         if !self.two_learners() {
             return stats(&self.returns, horizon);
         }
-        let (mut fin, mut auc) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+        let (mut fin, mut auc) = (0.0, 0.0);
         for k in 0..2 {
             let (at, returns) = self.of_learner(k);
             let (f, a) = stats(&returns, at.iter().filter(|&&i| i < horizon).count());
-            fin = fin.max(f);
-            auc = auc.max(a);
+            fin += f / 2.0;
+            auc += a / 2.0;
         }
         (fin, auc)
     }
@@ -125,13 +127,12 @@ pub(super) type Groups = BTreeMap<String, BTreeMap<String, Group>>;
 
 pub(super) fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
     let manifest = Manifest::load(dir)?;
-    // Colours by a label's place among its environment's labels (in the spec's order), so
-    // that the few curves of one panel never share a colour.
-    let mut labels: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    // Colours by a label's place among the experiment's labels (in the spec's order), so that
+    // a method has one colour in every panel and figure.
+    let mut labels: Vec<&str> = Vec::new();
     for r in &manifest.runs {
-        let env_labels = labels.entry(&r.run.env).or_default();
-        if !env_labels.contains(&r.run.label.as_str()) {
-            env_labels.push(&r.run.label);
+        if !labels.contains(&r.run.label.as_str()) {
+            labels.push(&r.run.label);
         }
     }
     let mut envs: Groups = BTreeMap::new();
@@ -145,7 +146,7 @@ pub(super) fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Gr
         if rows.is_empty() {
             continue;
         }
-        let color = labels[r.run.env.as_str()]
+        let color = labels
             .iter()
             .position(|l| *l == r.run.label)
             .expect("label listed");
@@ -160,7 +161,7 @@ pub(super) fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Gr
                 seeds: Vec::new(),
             });
         let cfg = &r.run.config;
-        if cfg.method.intersection().is_some() && cfg.advisor.is_none() {
+        if cfg.method.self_transfers() && cfg.advisor.is_none() {
             let st = &cfg.self_transfer;
             for g in 1..=st.generations.max(1) as u64 {
                 let e = (g * st.advisor_episodes) as f64 + 0.5;
@@ -239,26 +240,27 @@ mod tests {
     }
 
     #[test]
-    fn two_learners_report_the_better_one() {
+    fn two_learners_report_their_mean() {
         // Timeline: learner 0 returns 1, 3 at positions 0, 2; learner 1 returns 10, 0, 0 at
-        // positions 1, 3, 4. Window 1: best so far per position = 1, 10, 10 (learner 1's 10
-        // is still its latest), 3 (learner 1 now at 0, learner 0 at 3), 3.
+        // positions 1, 3, 4. Window 1, the mean of each learner's latest: 1 (learner 1 has
+        // none yet), (1 + 10) / 2, (3 + 10) / 2, (3 + 0) / 2, (3 + 0) / 2.
         let run = two_learner_run();
-        assert_eq!(run.smoothed(1), [1.0, 10.0, 10.0, 3.0, 3.0]);
-        // Window 2 for learner 1: 10, 5, 0.
-        assert_eq!(run.smoothed(2), [1.0, 10.0, 10.0, 5.0, 2.0]);
+        assert_eq!(run.smoothed(1), [1.0, 5.5, 6.5, 1.5, 1.5]);
+        // Window 2: learner 0 is 1, 2; learner 1 is 10, 5, 0.
+        assert_eq!(run.smoothed(2), [1.0, 5.5, 6.0, 3.5, 1.0]);
         // Final: learner 0's mean 2, learner 1's 10/3; AUC over 2 timeline episodes:
         // learner 0 has [1] -> 1, learner 1 has [10] -> 10.
         let (fin, auc) = run.final_and_auc(2);
-        assert!((fin - 10.0 / 3.0).abs() < 1e-12 && auc == 10.0);
+        assert!((fin - (2.0 + 10.0 / 3.0) / 2.0).abs() < 1e-12 && auc == 5.5);
     }
 
     #[test]
     fn the_steps_axis_holds_the_latest_finished_episode() {
-        // Episodes end at steps 5, 9, 12, 20, 30; window 1 (better learner: 1, 10, 10, 3, 3).
+        // Episodes end at steps 5, 9, 12, 20, 30; window 1 (the learners' mean: 1, 5.5, 6.5,
+        // 1.5, 1.5).
         let run = two_learner_run();
         let at = run.smoothed_at_steps(1, &[4.0, 5.0, 11.0, 19.0, 20.0, 40.0]);
         assert!(at[0].is_nan());
-        assert_eq!(&at[1..], [1.0, 10.0, 10.0, 3.0, 3.0]);
+        assert_eq!(&at[1..], [1.0, 5.5, 6.5, 1.5, 1.5]);
     }
 }
