@@ -32,6 +32,9 @@ impl PolicySource {
         let Some(path) = &self.checkpoint else {
             bail!("--env is required with --random or --zero");
         };
+        if !path.exists() {
+            bail!("{}: no such file or folder", path.display());
+        }
         trained_env(path).with_context(|| {
             format!(
                 "--env is required: {} does not say which environment it was trained on",
