@@ -395,7 +395,7 @@ impl Engine {
             }
             Err(failure) if batch.len() == 1 => {
                 let job = batch.pop().expect("one job");
-                let _ = job.reply.send(failure);
+                let _ = job.reply.send(*failure);
             }
             Err(_) => {
                 tracing::warn!(
@@ -405,7 +405,7 @@ impl Engine {
                 for job in batch.drain(..) {
                     let answer = match self.guarded(std::slice::from_ref(&job)) {
                         Ok(mut answers) => answers.pop().expect("one answer per job"),
-                        Err(failure) => failure,
+                        Err(failure) => *failure,
                     };
                     let _ = job.reply.send(answer);
                 }
@@ -414,19 +414,20 @@ impl Engine {
     }
 
     /// Computes the answers of `batch` under a panic guard; a forward pass that fails or a
-    /// panic is returned as the INTERNAL answer for its jobs.
-    fn guarded(&mut self, batch: &[Job]) -> Result<Vec<Answer>, Answer> {
+    /// panic is returned as the INTERNAL answer for its jobs (boxed: answers are large, failures
+    /// rare).
+    fn guarded(&mut self, batch: &[Job]) -> Result<Vec<Answer>, Box<Answer>> {
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| self.compute(batch)));
         match result {
             Ok(Ok(answers)) => Ok(answers),
             Ok(Err(reason)) => {
                 let brief = crate::validate::brief(&reason);
                 tracing::error!(jobs = batch.len(), reason = %brief, "the advisor's forward pass failed");
-                Err(advisor_failed(Some(&reason)))
+                Err(Box::new(advisor_failed(Some(&reason))))
             }
             Err(_) => {
                 tracing::error!(jobs = batch.len(), "advisor engine panicked on a batch");
-                Err(advisor_failed(None))
+                Err(Box::new(advisor_failed(None)))
             }
         }
     }

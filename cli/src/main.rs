@@ -278,6 +278,9 @@ mod tests {
         let report = error_report(&torch);
         assert!(!report.contains("Exception raised from"), "{report}");
         assert!(!report.contains("frame #0"), "{report}");
-        assert!(report.ends_with("failed finding central directory"), "{report}");
+        assert!(
+            report.ends_with("failed finding central directory"),
+            "{report}"
+        );
     }
 }

@@ -500,7 +500,10 @@ impl TrainConfig {
             bail!("--steps must be positive");
         }
         if self.eval_every_steps > 0 && !(1..=10_000).contains(&self.eval_episodes) {
-            bail!("--eval-episodes must be in 1..=10000, got {}", self.eval_episodes);
+            bail!(
+                "--eval-episodes must be in 1..=10000, got {}",
+                self.eval_episodes
+            );
         }
         if !(0.0..=1.0).contains(&self.psi) {
             bail!("--psi must be a probability, got {}", self.psi);

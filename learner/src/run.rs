@@ -159,10 +159,10 @@ impl Trainer {
         let episodes_log = CsvLog::open(&out.join("metrics.csv"), Some(&keep_episode))?;
         let diagnostics_log = CsvLog::open(&out.join("diagnostics.csv"), Some(&keep_update))?;
         let keep_evaluation = |r: &EvaluationRow| r.step <= counters.env_steps;
-        let evaluations_log =
-            CsvLog::open(&out.join("evaluations.csv"), Some(&keep_evaluation))?;
+        let evaluations_log = CsvLog::open(&out.join("evaluations.csv"), Some(&keep_evaluation))?;
         if cfg.eval_every_steps > 0 && state.next_eval <= counters.env_steps {
-            state.next_eval = (counters.env_steps / cfg.eval_every_steps + 1) * cfg.eval_every_steps;
+            state.next_eval =
+                (counters.env_steps / cfg.eval_every_steps + 1) * cfg.eval_every_steps;
         }
         let mut tb = if restored {
             EventWriter::resume(&out.join("tb"), counters.env_steps as i64)?
@@ -391,7 +391,11 @@ impl Trainer {
             ],
         )?;
         self.last_eval_step = Some(step);
-        tracing::info!(step, mean_return = summary.mean_return, "evaluated the learner's actor");
+        tracing::info!(
+            step,
+            mean_return = summary.mean_return,
+            "evaluated the learner's actor"
+        );
         Ok(())
     }
 

@@ -120,7 +120,11 @@ impl EventWriter {
         // A second writer in the same second and process gets a numbered name.
         let mut n = 0;
         let file = loop {
-            let name = if n == 0 { stem.clone() } else { format!("{stem}.{n}") };
+            let name = if n == 0 {
+                stem.clone()
+            } else {
+                format!("{stem}.{n}")
+            };
             match File::create_new(dir.join(name)) {
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => n += 1,
                 other => break other?,
@@ -280,7 +284,10 @@ mod tests {
         w.flush().unwrap();
         let mut all = files(dir.path());
         // The older file is the one that starts with steps before the checkpoint.
-        all.sort_by_key(|f| f.iter().any(|e| matches!(e.what, Some(What::SessionLog(_)))));
+        all.sort_by_key(|f| {
+            f.iter()
+                .any(|e| matches!(e.what, Some(What::SessionLog(_))))
+        });
         let steps = |events: &[Event]| -> Vec<i64> {
             events
                 .iter()

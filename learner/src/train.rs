@@ -129,8 +129,12 @@ impl LearnerLink for InProcessLearner<'_> {
     fn end_round(&mut self) -> Result<bool> {
         self.trainer.train_due()?;
         if let Some(end) = self.pending_end.take() {
-            self.trainer
-                .end_episode(end.episode_return, end.length, !end.truncated, self.advice)?;
+            self.trainer.end_episode(
+                end.episode_return,
+                end.length,
+                !end.truncated,
+                self.advice,
+            )?;
             *self.advice = EpisodeAdvice::default();
             self.ended = Some(end);
         }

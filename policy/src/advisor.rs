@@ -327,7 +327,9 @@ mod tests {
         let actor = with_torch_seed(5, || GaussianActor::new(config, Device::Cpu));
         let (snap, ts) = (dir.path().join("a.st"), dir.path().join("a.pt"));
         actor.save_snapshot(&snap, 1, "").unwrap();
-        actor.export_torchscript(&ts, Some("pendulum"), "test").unwrap();
+        actor
+            .export_torchscript(&ts, Some("pendulum"), "test")
+            .unwrap();
         let meta = crate::TorchScriptMetadata::read(&ts).unwrap().unwrap();
         assert_eq!((meta.obs_dim, meta.act_dim), (3, 2));
         assert_eq!(meta.action_high, [1.0, 1.0]);

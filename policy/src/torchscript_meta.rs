@@ -85,10 +85,16 @@ impl TorchScriptMetadata {
     /// Adds this metadata to the TorchScript file at `path` (one written by libtorch, which
     /// cannot write extra files itself), stored uncompressed as libtorch writes its records.
     pub fn append_to(&self, path: &Path) -> std::io::Result<()> {
-        let invalid = |e: zip::result::ZipError| std::io::Error::new(std::io::ErrorKind::InvalidData, e);
-        let file = std::fs::OpenOptions::new().read(true).write(true).open(path)?;
-        let root = archive_root(&zip::ZipArchive::new(&file).map_err(invalid)?)
-            .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidData, "an empty archive"))?;
+        let invalid =
+            |e: zip::result::ZipError| std::io::Error::new(std::io::ErrorKind::InvalidData, e);
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)?;
+        let root =
+            archive_root(&zip::ZipArchive::new(&file).map_err(invalid)?).ok_or_else(|| {
+                std::io::Error::new(std::io::ErrorKind::InvalidData, "an empty archive")
+            })?;
         let mut zip = zip::ZipWriter::new_append(file).map_err(invalid)?;
         let options =
             zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Stored);

@@ -386,7 +386,9 @@ where
             .bands
             .iter()
             .find(|b| b.color == c)
-            .map_or("advisor switch".to_owned(), |b| format!("{}: advisor switch", b.label));
+            .map_or("advisor switch".to_owned(), |b| {
+                format!("{}: advisor switch", b.label)
+            });
         legend.push(LegendEntry::dashed(&label, color(c).to_rgba()));
     }
     draw_legend(&legend_area, &legend).map_err(e)?;

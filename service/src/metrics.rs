@@ -6,10 +6,8 @@ use prometheus_client::registry::Registry;
 
 /// Registers `build_info{version="…"} 1`: which release a scraped process runs.
 pub fn register_build_info(registry: &mut Registry) {
-    let info = prometheus_client::metrics::info::Info::new(vec![(
-        "version",
-        env!("CARGO_PKG_VERSION"),
-    )]);
+    let info =
+        prometheus_client::metrics::info::Info::new(vec![("version", env!("CARGO_PKG_VERSION"))]);
     registry.register("build", "The selftransfer release this process runs", info);
 }
 

@@ -613,12 +613,15 @@ async fn health_reflection_and_metrics_are_served() {
 
     // The older reflection version, which grpcurl before 1.8.8 and Python's stock client use.
     use tonic_reflection::pb::v1alpha as alpha;
-    let mut reflection = alpha::server_reflection_client::ServerReflectionClient::new(channel.clone());
+    let mut reflection =
+        alpha::server_reflection_client::ServerReflectionClient::new(channel.clone());
     let request = alpha::ServerReflectionRequest {
         host: String::new(),
-        message_request: Some(alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
-            "selftransfer.v1.AdvisorService".into(),
-        )),
+        message_request: Some(
+            alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
+                "selftransfer.v1.AdvisorService".into(),
+            ),
+        ),
     };
     let mut replies = reflection
         .server_reflection_info(tokio_stream::iter([request]))
@@ -666,7 +669,11 @@ async fn health_reflection_and_metrics_are_served() {
             ("selftransfer_advisor_version", "gauge"),
             ("selftransfer_advisor_build", "info"),
         ] {
-            assert_eq!(types.get(family).map(String::as_str), Some(kind), "{family}: {types:?}");
+            assert_eq!(
+                types.get(family).map(String::as_str),
+                Some(kind),
+                "{family}: {types:?}"
+            );
         }
     }
 }

@@ -192,7 +192,11 @@ async fn cluster_survives_dead_actors_a_lost_advisor_and_a_learner_restart() {
             ("selftransfer_learner_live_actors", "gauge"),
             ("selftransfer_learner_build", "info"),
         ] {
-            assert_eq!(types.get(family).map(String::as_str), Some(kind), "{family}: {types:?}");
+            assert_eq!(
+                types.get(family).map(String::as_str),
+                Some(kind),
+                "{family}: {types:?}"
+            );
         }
     }
     let text = selftransfer_e2e::http_get(&actor_metrics, "/metrics");

@@ -100,7 +100,12 @@ fn a_grid_runs_resumes_and_plots() {
     assert_eq!(dsum["learners"][1]["env_steps"], 300);
     let merged = std::fs::read_to_string(dpd.join("metrics.csv")).unwrap();
     let mut rows = csv::Reader::from_reader(merged.as_bytes());
-    let learner = rows.headers().unwrap().iter().position(|h| h == "learner").unwrap();
+    let learner = rows
+        .headers()
+        .unwrap()
+        .iter()
+        .position(|h| h == "learner")
+        .unwrap();
     let learners: Vec<String> = rows
         .records()
         .map(|r| r.unwrap()[learner].to_owned())

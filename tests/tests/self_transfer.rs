@@ -104,7 +104,11 @@ fn st_reset_freezes_and_resets_without_advice() {
         let version: u32 = r[7].parse().unwrap();
         assert_eq!(share, 0.0, "episode {i}: no advice");
         assert_eq!(&r[6], "", "episode {i}");
-        assert_eq!(version, u32::from(i >= 2), "episode {i}: the freeze after episode 2");
+        assert_eq!(
+            version,
+            u32::from(i >= 2),
+            "episode {i}: the freeze after episode 2"
+        );
     }
     assert_eq!(&rows[0][2], &plain[0][2], "plain SAC before the reset");
     assert_eq!(&rows[1][2], &plain[1][2], "plain SAC before the reset");
@@ -114,7 +118,10 @@ fn st_reset_freezes_and_resets_without_advice() {
         "the fresh agent acts with new networks"
     );
     let latest = reset.join("checkpoints/step-0000001200");
-    assert!(latest.join("advisor.st").is_file(), "the frozen actor is kept");
+    assert!(
+        latest.join("advisor.st").is_file(),
+        "the frozen actor is kept"
+    );
 }
 
 #[test]

@@ -62,10 +62,18 @@ fn a_run_leaves_every_artifact_and_evaluates() {
     assert!(rows.iter().all(|r| &r[3] == "200"));
     // Pendulum never terminates: every episode is cut by the time limit.
     let mut reader = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
-    let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_owned).collect();
+    let header: Vec<String> = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .map(str::to_owned)
+        .collect();
     let column = |name: &str| header.iter().position(|h| h == name).unwrap();
     let (terminated, truncated) = (column("terminated"), column("truncated"));
-    assert!(rows.iter().all(|r| &r[terminated] == "false" && &r[truncated] == "true"));
+    assert!(
+        rows.iter()
+            .all(|r| &r[terminated] == "false" && &r[truncated] == "true")
+    );
     let diag = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
     assert!(diag.starts_with("update,step,critic_loss,actor_loss,alpha_loss,alpha,entropy,q_mean"));
     assert_eq!(diag.lines().count(), 1 + 900 / 50);
@@ -114,7 +122,10 @@ fn a_run_leaves_every_artifact_and_evaluates() {
         .expect("metadata in the exported module");
     assert_eq!(meta.env.as_deref(), Some("pendulum"));
     assert_eq!((meta.obs_dim, meta.act_dim), (3, 1));
-    assert_eq!((meta.action_low.clone(), meta.action_high.clone()), (vec![-2.0], vec![2.0]));
+    assert_eq!(
+        (meta.action_low.clone(), meta.action_high.clone()),
+        (vec![-2.0], vec![2.0])
+    );
     let trace = dir.path().join("trace.csv");
     let eval_pt = stdout_json(&run_ok(&[
         "eval",
@@ -251,7 +262,15 @@ fn resume_gives_the_counters_of_an_uninterrupted_run() {
         let mut r = csv::Reader::from_path(run.join("evaluations.csv")).unwrap();
         assert_eq!(
             r.headers().unwrap().iter().collect::<Vec<_>>(),
-            ["step", "episode", "mean_return", "std_return", "mean_length", "episodes", "returns"]
+            [
+                "step",
+                "episode",
+                "mean_return",
+                "std_return",
+                "mean_length",
+                "episodes",
+                "returns"
+            ]
         );
         r.records().map(Result::unwrap).collect()
     };
@@ -263,7 +282,10 @@ fn resume_gives_the_counters_of_an_uninterrupted_run() {
     for r in &ea {
         assert_eq!(&r[5], "2");
         assert_eq!(r[6].split(';').count(), 2);
-        assert_eq!(&r[4], "200", "deterministic pendulum episodes run to the limit");
+        assert_eq!(
+            &r[4], "200",
+            "deterministic pendulum episodes run to the limit"
+        );
     }
 }
 
@@ -281,7 +303,8 @@ fn tensorboard_events(run: &Path) -> Vec<selftransfer_proto::tensorboard::Event>
         let mut rest = &bytes[..];
         while !rest.is_empty() {
             let len = u64::from_le_bytes(rest[..8].try_into().unwrap()) as usize;
-            events.push(selftransfer_proto::tensorboard::Event::decode(&rest[12..12 + len]).unwrap());
+            events
+                .push(selftransfer_proto::tensorboard::Event::decode(&rest[12..12 + len]).unwrap());
             rest = &rest[16 + len..];
         }
     }
@@ -298,7 +321,18 @@ fn a_resumed_run_has_each_step_once_in_tensorboard() {
     use selftransfer_proto::tensorboard::summary::value::Value;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    train(&out, "1200", &["--method", "st-pi", "--advisor-episodes", "3", "--candidates", "64"]);
+    train(
+        &out,
+        "1200",
+        &[
+            "--method",
+            "st-pi",
+            "--advisor-episodes",
+            "3",
+            "--candidates",
+            "64",
+        ],
+    );
     let newest = out.join("checkpoints/step-0000001200");
     std::fs::remove_dir_all(&newest).unwrap();
     let before = tensorboard_events(&out);
@@ -307,7 +341,10 @@ fn a_resumed_run_has_each_step_once_in_tensorboard() {
         .filter(|e| e.step > 800)
         .filter(|e| matches!(&e.what, Some(What::Summary(s)) if s.value.iter().any(|v| v.tag == "charts/episode_return")))
         .count();
-    assert!(returns_before > 0, "events past the checkpoint at 800 are on disk");
+    assert!(
+        returns_before > 0,
+        "events past the checkpoint at 800 are on disk"
+    );
 
     stdout_json(&run_ok(&[
         "train",
@@ -331,7 +368,10 @@ fn a_resumed_run_has_each_step_once_in_tensorboard() {
                 for v in &s.value {
                     *seen.entry((v.tag.clone(), e.step)).or_default() += 1;
                     if let Some(Value::Tensor(t)) = &v.value {
-                        texts.push((v.tag.clone(), String::from_utf8_lossy(&t.string_val[0]).into_owned()));
+                        texts.push((
+                            v.tag.clone(),
+                            String::from_utf8_lossy(&t.string_val[0]).into_owned(),
+                        ));
                     }
                 }
             }
@@ -339,7 +379,10 @@ fn a_resumed_run_has_each_step_once_in_tensorboard() {
             _ => {}
         }
     }
-    let twice: Vec<_> = seen.iter().filter(|(k, n)| **n > 1 && k.0 != "config").collect();
+    let twice: Vec<_> = seen
+        .iter()
+        .filter(|(k, n)| **n > 1 && k.0 != "config")
+        .collect();
     assert!(twice.is_empty(), "steps written twice: {twice:?}");
     assert_eq!(starts, [(801, 1)], "SessionLog START at the first new step");
     let returns: Vec<i64> = seen
@@ -348,7 +391,11 @@ fn a_resumed_run_has_each_step_once_in_tensorboard() {
         .map(|(_, step)| *step)
         .collect();
     assert_eq!(returns.len(), rows.len(), "one return per metrics.csv row");
-    for tag in ["charts/advisor_share", "charts/advisor_version", "charts/mean_accepted_index"] {
+    for tag in [
+        "charts/advisor_share",
+        "charts/advisor_version",
+        "charts/mean_accepted_index",
+    ] {
         assert!(seen.keys().any(|(t, _)| t == tag), "{tag}");
     }
     let generations: Vec<f32> = events
@@ -363,9 +410,21 @@ fn a_resumed_run_has_each_step_once_in_tensorboard() {
         })
         .collect();
     assert_eq!(generations.first(), Some(&0.0));
-    assert_eq!(generations.last(), Some(&1.0), "the switch shows as a step to 1");
-    assert!(texts.iter().any(|(tag, t)| tag == "config" && t.contains("st-pi")), "{texts:?}");
-    assert!(texts.iter().any(|(tag, _)| tag == "self_transfer"), "{texts:?}");
+    assert_eq!(
+        generations.last(),
+        Some(&1.0),
+        "the switch shows as a step to 1"
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|(tag, t)| tag == "config" && t.contains("st-pi")),
+        "{texts:?}"
+    );
+    assert!(
+        texts.iter().any(|(tag, _)| tag == "self_transfer"),
+        "{texts:?}"
+    );
 }
 
 #[test]
@@ -400,9 +459,15 @@ fn bad_input_is_a_clear_error() {
         err.contains("not a selftransfer snapshot, and not loadable as TorchScript"),
         "{err}"
     );
-    assert!(!err.contains("Exception raised from"), "no C++ backtrace: {err}");
+    assert!(
+        !err.contains("Exception raised from"),
+        "no C++ backtrace: {err}"
+    );
     assert!(err.lines().count() <= 2, "{err}");
-    assert!(!err.contains("\x1b["), "no colour codes off a terminal: {err}");
+    assert!(
+        !err.contains("\x1b["),
+        "no colour codes off a terminal: {err}"
+    );
 
     let out = run(&[
         "train",

@@ -28,6 +28,7 @@ fn traced(forward: impl Fn(&tch::Tensor) -> tch::Tensor) -> AdvisorPolicy {
         obs_dim: 3,
         act_dim: 1,
         device: Device::Cpu,
+        metadata: None,
     }
 }
 

@@ -80,6 +80,8 @@ class Intersection:
     examined: npt.NDArray[np.uint32]
     advisor_version: int
     request_id: int
+    # Per state: the accepted candidate was the learner's most likely of the N.
+    accepted_argmax: npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, eq=False)
@@ -297,6 +299,7 @@ def parse_intersection(info: Info, r: pb.IntersectResponse) -> Intersection:
         examined=np.asarray(r.examined, dtype=np.uint32),
         advisor_version=r.advisor_version,
         request_id=r.request_id,
+        accepted_argmax=np.asarray(r.accepted_argmax, dtype=np.bool_),
     )
 
 

@@ -391,14 +391,23 @@ mod tests {
         let obs = tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)));
         let teacher_better = |student_q: StudentQ| {
             let mut student = sac(1);
-            tch::no_grad(|| student.critic.params.flat.copy_(&teacher.critic.params.flat));
+            tch::no_grad(|| {
+                student
+                    .critic
+                    .params
+                    .flat
+                    .copy_(&teacher.critic.params.flat)
+            });
             let config = DpdConfig {
                 student_q,
                 ..DpdConfig::default()
             };
             let mut d = Distiller::new(config, &student);
-            d.step(&mut student, &TeacherBatch::label(&teacher, obs.shallow_clone()))
-                .teacher_better
+            d.step(
+                &mut student,
+                &TeacherBatch::label(&teacher, obs.shallow_clone()),
+            )
+            .teacher_better
         };
         assert_eq!(teacher_better(StudentQ::TeacherAction), 0.0);
         let own = teacher_better(StudentQ::OwnAction);

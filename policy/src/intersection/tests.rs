@@ -645,7 +645,11 @@ fn accepted_argmax_marks_the_learners_best_candidate() {
             .iter()
             .filter(|o| o.accepted_index.is_some())
             .collect();
-        assert!(outcomes.iter().all(|o| o.accepted_index.is_some() || !o.accepted_argmax));
+        assert!(
+            outcomes
+                .iter()
+                .all(|o| o.accepted_index.is_some() || !o.accepted_argmax)
+        );
         accepted.iter().filter(|o| o.accepted_argmax).count() as f64 / accepted.len() as f64
     };
     assert_eq!(argmax_share(0.3, 1), 1.0);
@@ -654,7 +658,10 @@ fn accepted_argmax_marks_the_learners_best_candidate() {
     // About ten candidates fall within 3 learner deviations of its mean at 1000x (share near
     // 0.25 in a simulation of Algorithm 1); about one at 10,000x (share near 0.9).
     let narrower = argmax_share(0.0003, 4096);
-    assert!((0.1..0.45).contains(&narrower), "learner 1000x narrower: {narrower}");
+    assert!(
+        (0.1..0.45).contains(&narrower),
+        "learner 1000x narrower: {narrower}"
+    );
     let narrowest = argmax_share(0.00003, 4096);
     assert!(narrowest > 0.8, "learner 10,000x narrower: {narrowest}");
 }

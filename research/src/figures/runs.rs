@@ -44,7 +44,10 @@ impl SeedRun {
         if !self.two_learners() {
             return moving_average(&self.returns, window);
         }
-        let (mut sum, mut count) = (vec![0.0; self.returns.len()], vec![0u32; self.returns.len()]);
+        let (mut sum, mut count) = (
+            vec![0.0; self.returns.len()],
+            vec![0u32; self.returns.len()],
+        );
         for k in 0..2 {
             let (at, returns) = self.of_learner(k);
             let smooth = moving_average(&returns, window);
@@ -56,7 +59,10 @@ impl SeedRun {
                 }
             }
         }
-        sum.iter().zip(&count).map(|(s, &c)| s / f64::from(c.max(1))).collect()
+        sum.iter()
+            .zip(&count)
+            .map(|(s, &c)| s / f64::from(c.max(1)))
+            .collect()
     }
 
     /// At each step of `grid`, the smoothed return of the last episode that had ended by then

@@ -25,17 +25,17 @@ _sym_db = _symbol_database.Default()
 from selftransfer.v1 import common_pb2 as selftransfer_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1dselftransfer/v1/advisor.proto\x12\x0fselftransfer.v1\x1a\x1cselftransfer/v1/common.proto\"\r\n\x0bInfoRequest\"\xd1\x02\n\x0cInfoResponse\x12%\n\x03\x65nv\x18\x01 \x01(\x0b\x32\x18.selftransfer.v1.EnvSpec\x12\x0f\n\x07obs_dim\x18\x02 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x03 \x01(\r\x12\x17\n\x0f\x61\x64visor_version\x18\x04 \x01(\x04\x12\x34\n\x07methods\x18\x05 \x03(\x0e\x32#.selftransfer.v1.IntersectionMethod\x12\x1a\n\x12\x64\x65\x66\x61ult_candidates\x18\x06 \x01(\r\x12\x16\n\x0emax_candidates\x18\x07 \x01(\r\x12\x1e\n\x16max_states_per_request\x18\x08 \x01(\r\x12\x19\n\x11max_message_bytes\x18\t \x01(\x04\x12\x16\n\x0e\x61\x64visor_origin\x18\n \x01(\t\x12\"\n\x1amax_candidates_per_request\x18\x0b \x01(\x04\"\xfe\x01\n\x10IntersectRequest\x12\x14\n\x0cobservations\x18\x01 \x03(\x02\x12\x14\n\x0clearner_mean\x18\x02 \x03(\x02\x12\x17\n\x0flearner_log_std\x18\x03 \x03(\x02\x12\x33\n\x06method\x18\x04 \x01(\x0e\x32#.selftransfer.v1.IntersectionMethod\x12\x17\n\ncandidates\x18\x05 \x01(\rH\x00\x88\x01\x01\x12\x10\n\x03psi\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12\x11\n\x04seed\x18\x07 \x01(\x04H\x02\x88\x01\x01\x12\x12\n\nrequest_id\x18\x08 \x01(\x04\x42\r\n\x0b_candidatesB\x06\n\x04_psiB\x07\n\x05_seed\"\xab\x01\n\x11IntersectResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12.\n\x07sources\x18\x02 \x03(\x0e\x32\x1d.selftransfer.v1.ActionSource\x12\x16\n\x0e\x61\x63\x63\x65pted_index\x18\x03 \x03(\x05\x12\x10\n\x08\x65xamined\x18\x04 \x03(\r\x12\x17\n\x0f\x61\x64visor_version\x18\x05 \x01(\x04\x12\x12\n\nrequest_id\x18\x06 \x01(\x04\",\n\x0bStreamError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x9f\x01\n\x17IntersectStreamResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\x36\n\x08response\x18\x02 \x01(\x0b\x32\".selftransfer.v1.IntersectResponseH\x00\x12-\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x1c.selftransfer.v1.StreamErrorH\x00\x42\t\n\x07outcome\"e\n\x14SampleActionsRequest\x12\x13\n\x0bobservation\x18\x01 \x03(\x02\x12\x12\n\x05\x63ount\x18\x02 \x01(\rH\x00\x88\x01\x01\x12\x11\n\x04seed\x18\x03 \x01(\x04H\x01\x88\x01\x01\x42\x08\n\x06_countB\x07\n\x05_seed\"A\n\x15SampleActionsResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12\x17\n\x0f\x61\x64visor_version\x18\x02 \x01(\x04\"U\n\nActRequest\x12\x14\n\x0cobservations\x18\x01 \x03(\x02\x12\x15\n\rdeterministic\x18\x02 \x01(\x08\x12\x11\n\x04seed\x18\x03 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"V\n\x0b\x41\x63tResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12\x0c\n\x04mean\x18\x02 \x03(\x02\x12\x0f\n\x07log_std\x18\x03 \x03(\x02\x12\x17\n\x0f\x61\x64visor_version\x18\x04 \x01(\x04\"[\n\x12LoadAdvisorRequest\x12\x12\n\x08snapshot\x18\x01 \x01(\x0cH\x00\x12\x15\n\x0btorchscript\x18\x02 \x01(\x0cH\x00\x12\x0f\n\x07version\x18\x03 \x01(\x04\x42\t\n\x07\x61\x64visor\"H\n\x13LoadAdvisorResponse\x12\x17\n\x0f\x61\x64visor_version\x18\x01 \x01(\x04\x12\x18\n\x10previous_version\x18\x02 \x01(\x04*\xbe\x01\n\x12IntersectionMethod\x12#\n\x1fINTERSECTION_METHOD_UNSPECIFIED\x10\x00\x12\x1f\n\x1bINTERSECTION_METHOD_SAMPLED\x10\x01\x12(\n$INTERSECTION_METHOD_GAUSSIAN_PRODUCT\x10\x02\x12\x1b\n\x17INTERSECTION_METHOD_MIN\x10\x03\x12\x1b\n\x17INTERSECTION_METHOD_PPR\x10\x04*~\n\x0c\x41\x63tionSource\x12\x1d\n\x19\x41\x43TION_SOURCE_UNSPECIFIED\x10\x00\x12\x19\n\x15\x41\x43TION_SOURCE_ADVISOR\x10\x01\x12\x19\n\x15\x41\x43TION_SOURCE_LEARNER\x10\x02\x12\x19\n\x15\x41\x43TION_SOURCE_PRODUCT\x10\x03\x32\x89\x04\n\x0e\x41\x64visorService\x12\x43\n\x04Info\x12\x1c.selftransfer.v1.InfoRequest\x1a\x1d.selftransfer.v1.InfoResponse\x12R\n\tIntersect\x12!.selftransfer.v1.IntersectRequest\x1a\".selftransfer.v1.IntersectResponse\x12\x62\n\x0fIntersectStream\x12!.selftransfer.v1.IntersectRequest\x1a(.selftransfer.v1.IntersectStreamResponse(\x01\x30\x01\x12^\n\rSampleActions\x12%.selftransfer.v1.SampleActionsRequest\x1a&.selftransfer.v1.SampleActionsResponse\x12@\n\x03\x41\x63t\x12\x1b.selftransfer.v1.ActRequest\x1a\x1c.selftransfer.v1.ActResponse\x12X\n\x0bLoadAdvisor\x12#.selftransfer.v1.LoadAdvisorRequest\x1a$.selftransfer.v1.LoadAdvisorResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1dselftransfer/v1/advisor.proto\x12\x0fselftransfer.v1\x1a\x1cselftransfer/v1/common.proto\"\r\n\x0bInfoRequest\"\xd1\x02\n\x0cInfoResponse\x12%\n\x03\x65nv\x18\x01 \x01(\x0b\x32\x18.selftransfer.v1.EnvSpec\x12\x0f\n\x07obs_dim\x18\x02 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x03 \x01(\r\x12\x17\n\x0f\x61\x64visor_version\x18\x04 \x01(\x04\x12\x34\n\x07methods\x18\x05 \x03(\x0e\x32#.selftransfer.v1.IntersectionMethod\x12\x1a\n\x12\x64\x65\x66\x61ult_candidates\x18\x06 \x01(\r\x12\x16\n\x0emax_candidates\x18\x07 \x01(\r\x12\x1e\n\x16max_states_per_request\x18\x08 \x01(\r\x12\x19\n\x11max_message_bytes\x18\t \x01(\x04\x12\x16\n\x0e\x61\x64visor_origin\x18\n \x01(\t\x12\"\n\x1amax_candidates_per_request\x18\x0b \x01(\x04\"\xfe\x01\n\x10IntersectRequest\x12\x14\n\x0cobservations\x18\x01 \x03(\x02\x12\x14\n\x0clearner_mean\x18\x02 \x03(\x02\x12\x17\n\x0flearner_log_std\x18\x03 \x03(\x02\x12\x33\n\x06method\x18\x04 \x01(\x0e\x32#.selftransfer.v1.IntersectionMethod\x12\x17\n\ncandidates\x18\x05 \x01(\rH\x00\x88\x01\x01\x12\x10\n\x03psi\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12\x11\n\x04seed\x18\x07 \x01(\x04H\x02\x88\x01\x01\x12\x12\n\nrequest_id\x18\x08 \x01(\x04\x42\r\n\x0b_candidatesB\x06\n\x04_psiB\x07\n\x05_seed\"\xc4\x01\n\x11IntersectResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12.\n\x07sources\x18\x02 \x03(\x0e\x32\x1d.selftransfer.v1.ActionSource\x12\x16\n\x0e\x61\x63\x63\x65pted_index\x18\x03 \x03(\x05\x12\x10\n\x08\x65xamined\x18\x04 \x03(\r\x12\x17\n\x0f\x61\x64visor_version\x18\x05 \x01(\x04\x12\x12\n\nrequest_id\x18\x06 \x01(\x04\x12\x17\n\x0f\x61\x63\x63\x65pted_argmax\x18\x07 \x03(\x08\",\n\x0bStreamError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x9f\x01\n\x17IntersectStreamResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\x36\n\x08response\x18\x02 \x01(\x0b\x32\".selftransfer.v1.IntersectResponseH\x00\x12-\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x1c.selftransfer.v1.StreamErrorH\x00\x42\t\n\x07outcome\"e\n\x14SampleActionsRequest\x12\x13\n\x0bobservation\x18\x01 \x03(\x02\x12\x12\n\x05\x63ount\x18\x02 \x01(\rH\x00\x88\x01\x01\x12\x11\n\x04seed\x18\x03 \x01(\x04H\x01\x88\x01\x01\x42\x08\n\x06_countB\x07\n\x05_seed\"A\n\x15SampleActionsResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12\x17\n\x0f\x61\x64visor_version\x18\x02 \x01(\x04\"U\n\nActRequest\x12\x14\n\x0cobservations\x18\x01 \x03(\x02\x12\x15\n\rdeterministic\x18\x02 \x01(\x08\x12\x11\n\x04seed\x18\x03 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"V\n\x0b\x41\x63tResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12\x0c\n\x04mean\x18\x02 \x03(\x02\x12\x0f\n\x07log_std\x18\x03 \x03(\x02\x12\x17\n\x0f\x61\x64visor_version\x18\x04 \x01(\x04\"[\n\x12LoadAdvisorRequest\x12\x12\n\x08snapshot\x18\x01 \x01(\x0cH\x00\x12\x15\n\x0btorchscript\x18\x02 \x01(\x0cH\x00\x12\x0f\n\x07version\x18\x03 \x01(\x04\x42\t\n\x07\x61\x64visor\"H\n\x13LoadAdvisorResponse\x12\x17\n\x0f\x61\x64visor_version\x18\x01 \x01(\x04\x12\x18\n\x10previous_version\x18\x02 \x01(\x04*\xbe\x01\n\x12IntersectionMethod\x12#\n\x1fINTERSECTION_METHOD_UNSPECIFIED\x10\x00\x12\x1f\n\x1bINTERSECTION_METHOD_SAMPLED\x10\x01\x12(\n$INTERSECTION_METHOD_GAUSSIAN_PRODUCT\x10\x02\x12\x1b\n\x17INTERSECTION_METHOD_MIN\x10\x03\x12\x1b\n\x17INTERSECTION_METHOD_PPR\x10\x04*~\n\x0c\x41\x63tionSource\x12\x1d\n\x19\x41\x43TION_SOURCE_UNSPECIFIED\x10\x00\x12\x19\n\x15\x41\x43TION_SOURCE_ADVISOR\x10\x01\x12\x19\n\x15\x41\x43TION_SOURCE_LEARNER\x10\x02\x12\x19\n\x15\x41\x43TION_SOURCE_PRODUCT\x10\x03\x32\x89\x04\n\x0e\x41\x64visorService\x12\x43\n\x04Info\x12\x1c.selftransfer.v1.InfoRequest\x1a\x1d.selftransfer.v1.InfoResponse\x12R\n\tIntersect\x12!.selftransfer.v1.IntersectRequest\x1a\".selftransfer.v1.IntersectResponse\x12\x62\n\x0fIntersectStream\x12!.selftransfer.v1.IntersectRequest\x1a(.selftransfer.v1.IntersectStreamResponse(\x01\x30\x01\x12^\n\rSampleActions\x12%.selftransfer.v1.SampleActionsRequest\x1a&.selftransfer.v1.SampleActionsResponse\x12@\n\x03\x41\x63t\x12\x1b.selftransfer.v1.ActRequest\x1a\x1c.selftransfer.v1.ActResponse\x12X\n\x0bLoadAdvisor\x12#.selftransfer.v1.LoadAdvisorRequest\x1a$.selftransfer.v1.LoadAdvisorResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'selftransfer.v1.advisor_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_INTERSECTIONMETHOD']._serialized_start=1587
-  _globals['_INTERSECTIONMETHOD']._serialized_end=1777
-  _globals['_ACTIONSOURCE']._serialized_start=1779
-  _globals['_ACTIONSOURCE']._serialized_end=1905
+  _globals['_INTERSECTIONMETHOD']._serialized_start=1612
+  _globals['_INTERSECTIONMETHOD']._serialized_end=1802
+  _globals['_ACTIONSOURCE']._serialized_start=1804
+  _globals['_ACTIONSOURCE']._serialized_end=1930
   _globals['_INFOREQUEST']._serialized_start=80
   _globals['_INFOREQUEST']._serialized_end=93
   _globals['_INFORESPONSE']._serialized_start=96
@@ -43,23 +43,23 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_INTERSECTREQUEST']._serialized_start=436
   _globals['_INTERSECTREQUEST']._serialized_end=690
   _globals['_INTERSECTRESPONSE']._serialized_start=693
-  _globals['_INTERSECTRESPONSE']._serialized_end=864
-  _globals['_STREAMERROR']._serialized_start=866
-  _globals['_STREAMERROR']._serialized_end=910
-  _globals['_INTERSECTSTREAMRESPONSE']._serialized_start=913
-  _globals['_INTERSECTSTREAMRESPONSE']._serialized_end=1072
-  _globals['_SAMPLEACTIONSREQUEST']._serialized_start=1074
-  _globals['_SAMPLEACTIONSREQUEST']._serialized_end=1175
-  _globals['_SAMPLEACTIONSRESPONSE']._serialized_start=1177
-  _globals['_SAMPLEACTIONSRESPONSE']._serialized_end=1242
-  _globals['_ACTREQUEST']._serialized_start=1244
-  _globals['_ACTREQUEST']._serialized_end=1329
-  _globals['_ACTRESPONSE']._serialized_start=1331
-  _globals['_ACTRESPONSE']._serialized_end=1417
-  _globals['_LOADADVISORREQUEST']._serialized_start=1419
-  _globals['_LOADADVISORREQUEST']._serialized_end=1510
-  _globals['_LOADADVISORRESPONSE']._serialized_start=1512
-  _globals['_LOADADVISORRESPONSE']._serialized_end=1584
-  _globals['_ADVISORSERVICE']._serialized_start=1908
-  _globals['_ADVISORSERVICE']._serialized_end=2429
+  _globals['_INTERSECTRESPONSE']._serialized_end=889
+  _globals['_STREAMERROR']._serialized_start=891
+  _globals['_STREAMERROR']._serialized_end=935
+  _globals['_INTERSECTSTREAMRESPONSE']._serialized_start=938
+  _globals['_INTERSECTSTREAMRESPONSE']._serialized_end=1097
+  _globals['_SAMPLEACTIONSREQUEST']._serialized_start=1099
+  _globals['_SAMPLEACTIONSREQUEST']._serialized_end=1200
+  _globals['_SAMPLEACTIONSRESPONSE']._serialized_start=1202
+  _globals['_SAMPLEACTIONSRESPONSE']._serialized_end=1267
+  _globals['_ACTREQUEST']._serialized_start=1269
+  _globals['_ACTREQUEST']._serialized_end=1354
+  _globals['_ACTRESPONSE']._serialized_start=1356
+  _globals['_ACTRESPONSE']._serialized_end=1442
+  _globals['_LOADADVISORREQUEST']._serialized_start=1444
+  _globals['_LOADADVISORREQUEST']._serialized_end=1535
+  _globals['_LOADADVISORRESPONSE']._serialized_start=1537
+  _globals['_LOADADVISORRESPONSE']._serialized_end=1609
+  _globals['_ADVISORSERVICE']._serialized_start=1933
+  _globals['_ADVISORSERVICE']._serialized_end=2454
 # @@protoc_insertion_point(module_scope)

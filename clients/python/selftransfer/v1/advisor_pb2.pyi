@@ -83,20 +83,22 @@ class IntersectRequest(_message.Message):
     def __init__(self, observations: _Optional[_Iterable[float]] = ..., learner_mean: _Optional[_Iterable[float]] = ..., learner_log_std: _Optional[_Iterable[float]] = ..., method: _Optional[_Union[IntersectionMethod, str]] = ..., candidates: _Optional[int] = ..., psi: _Optional[float] = ..., seed: _Optional[int] = ..., request_id: _Optional[int] = ...) -> None: ...
 
 class IntersectResponse(_message.Message):
-    __slots__ = ("actions", "sources", "accepted_index", "examined", "advisor_version", "request_id")
+    __slots__ = ("actions", "sources", "accepted_index", "examined", "advisor_version", "request_id", "accepted_argmax")
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
     SOURCES_FIELD_NUMBER: _ClassVar[int]
     ACCEPTED_INDEX_FIELD_NUMBER: _ClassVar[int]
     EXAMINED_FIELD_NUMBER: _ClassVar[int]
     ADVISOR_VERSION_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_ARGMAX_FIELD_NUMBER: _ClassVar[int]
     actions: _containers.RepeatedScalarFieldContainer[float]
     sources: _containers.RepeatedScalarFieldContainer[ActionSource]
     accepted_index: _containers.RepeatedScalarFieldContainer[int]
     examined: _containers.RepeatedScalarFieldContainer[int]
     advisor_version: int
     request_id: int
-    def __init__(self, actions: _Optional[_Iterable[float]] = ..., sources: _Optional[_Iterable[_Union[ActionSource, str]]] = ..., accepted_index: _Optional[_Iterable[int]] = ..., examined: _Optional[_Iterable[int]] = ..., advisor_version: _Optional[int] = ..., request_id: _Optional[int] = ...) -> None: ...
+    accepted_argmax: _containers.RepeatedScalarFieldContainer[bool]
+    def __init__(self, actions: _Optional[_Iterable[float]] = ..., sources: _Optional[_Iterable[_Union[ActionSource, str]]] = ..., accepted_index: _Optional[_Iterable[int]] = ..., examined: _Optional[_Iterable[int]] = ..., advisor_version: _Optional[int] = ..., request_id: _Optional[int] = ..., accepted_argmax: _Optional[_Iterable[bool]] = ...) -> None: ...
 
 class StreamError(_message.Message):
     __slots__ = ("code", "message")
