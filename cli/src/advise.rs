@@ -22,12 +22,16 @@ pub struct AdviseArgs {
     /// The learner's pre-tanh log standard deviation per state (JSON array).
     #[arg(long, allow_hyphen_values = true)]
     log_std: String,
+    /// sampled, gaussian-product, min or ppr.
     #[arg(long, default_value = "sampled")]
     method: Method,
+    /// N, advisor candidates per state (default: the advisor's).
     #[arg(long)]
     candidates: Option<u32>,
+    /// psi, the advisor's probability under ppr (default: the advisor's).
     #[arg(long)]
     psi: Option<f64>,
+    /// Seeds the answer (the same seed gives the same actions; default: random).
     #[arg(long)]
     seed: Option<u64>,
     /// Answer in this process from this advisor (our snapshot or TorchScript) instead of

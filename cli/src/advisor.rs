@@ -21,6 +21,7 @@ pub struct AdvisorArgs {
     /// (seeded by --seed) is served as version 0 until a `LoadAdvisor` replaces it.
     #[arg(long, alias = "advisor")]
     snapshot: Option<PathBuf>,
+    /// Seeds the freshly initialised actor (without --snapshot) and the answers of queries without a seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Version of the advisor served at start.
@@ -45,10 +46,13 @@ pub struct AdvisorArgs {
     /// Intersection threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     workers: usize,
+    /// N of queries that give none.
     #[arg(long, default_value_t = Limits::default().default_candidates)]
     default_candidates: u32,
+    /// The largest N a query may ask for (OUT_OF_RANGE above).
     #[arg(long, default_value_t = Limits::default().max_candidates)]
     max_candidates: u32,
+    /// The most states one request may hold (OUT_OF_RANGE above).
     #[arg(long, default_value_t = Limits::default().max_states_per_request)]
     max_states_per_request: u32,
     /// Most work one request may ask for: states x candidates (Info reports it).
@@ -57,6 +61,7 @@ pub struct AdvisorArgs {
     /// Largest gRPC message accepted or sent, in MiB (advisor weights travel in messages).
     #[arg(long, default_value_t = Limits::default().max_message_bytes >> 20)]
     max_message_mib: usize,
+    /// cpu, cuda or cuda:N: where the advisor's forward pass runs.
     #[arg(long, default_value = "cpu")]
     device: String,
 }

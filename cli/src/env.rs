@@ -7,7 +7,10 @@ pub enum Command {
     /// Names of every environment (each also exists as `NAME+time`, which observes 1 - t/T).
     List,
     /// Dimensions, bounds and time limit of one environment.
-    Info { name: String },
+    Info {
+        /// Its name in the registry (`selftransfer env list`).
+        name: String,
+    },
 }
 
 pub fn run(command: Command) -> Result<()> {

@@ -76,19 +76,23 @@ pub struct Args {
     env: Option<String>,
     #[command(flatten)]
     policy: PolicySource,
+    /// Episodes to run.
     #[arg(long, default_value_t = 10)]
     episodes: usize,
+    /// Seeds the episodes (the same seed gives the same episodes) and the sampled actions.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Act with tanh(mean) instead of sampling.
     #[arg(long)]
     deterministic: bool,
+    /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Also write every step (episode, t, reward, observation before the step, action) to
     /// this CSV file, e.g. to compare a policy's trajectory with another simulator's.
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// Print the summary as one JSON line.
     #[arg(long)]
     json: bool,
 }

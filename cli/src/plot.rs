@@ -24,6 +24,7 @@ pub struct Args {
     /// Also plot an experiment's unfinished runs (by default only finished runs count).
     #[arg(long)]
     include_unfinished: bool,
+    /// The figure's title (default: the run folders' names).
     #[arg(long)]
     title: Option<String>,
     /// The x axis of a run-folder plot: `episodes`, or `steps` (fair where episode

@@ -19,6 +19,7 @@ pub struct HealthArgs {
     /// selftransfer.v1.AdvisorService.
     #[arg(long, default_value = "")]
     service: String,
+    /// Seconds to wait for the answer.
     #[arg(long, default_value_t = 3.0)]
     timeout_s: f64,
 }
@@ -48,6 +49,7 @@ pub struct StatusArgs {
     /// The learner service, e.g. 127.0.0.1:50052.
     #[arg(long, default_value = "127.0.0.1:50052")]
     learner: String,
+    /// Seconds to wait for the answer.
     #[arg(long, default_value_t = 5.0)]
     timeout_s: f64,
 }

@@ -33,6 +33,7 @@ pub struct Args {
     /// Image size, WIDTHxHEIGHT.
     #[arg(long, default_value = "320x240")]
     size: String,
+    /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// The GIF to write (atomically).

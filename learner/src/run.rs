@@ -54,6 +54,56 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
+/// The run folder's logs, each cut back to the checkpoint a run resumes from.
+struct RunLogs {
+    episodes: CsvLog<EpisodeRow>,
+    diagnostics: CsvLog<DiagnosticsRow>,
+    evaluations: CsvLog<EvaluationRow>,
+    /// The step of the newest evaluation on disk.
+    last_eval_step: Option<u64>,
+    tb: EventWriter,
+    /// Every episode's return so far (for the last-N means).
+    recent: Vec<f64>,
+}
+
+impl RunLogs {
+    fn open(
+        out: &Path,
+        cfg: &TrainConfig,
+        counters: &selftransfer_sac::Counters,
+        resumed: bool,
+    ) -> Result<Self> {
+        let keep_episode = |r: &EpisodeRow| r.episode < counters.episodes;
+        let keep_update = |r: &DiagnosticsRow| r.update <= counters.updates;
+        let keep_evaluation = |r: &EvaluationRow| r.step <= counters.env_steps;
+        let episodes = CsvLog::open(&out.join("metrics.csv"), Some(&keep_episode))?;
+        let diagnostics = CsvLog::open(&out.join("diagnostics.csv"), Some(&keep_update))?;
+        let evaluations = CsvLog::open(&out.join("evaluations.csv"), Some(&keep_evaluation))?;
+        let step = counters.env_steps as i64;
+        let mut tb = if resumed {
+            EventWriter::resume(&out.join("tb"), step)?
+        } else {
+            EventWriter::create(&out.join("tb"))?
+        };
+        tb.text(step, "config", &format!("```toml\n{}\n```", cfg.to_toml()))?;
+        Ok(Self {
+            episodes,
+            diagnostics,
+            evaluations,
+            last_eval_step: read_rows::<EvaluationRow>(&out.join("evaluations.csv"))
+                .unwrap_or_default()
+                .last()
+                .map(|r| r.step),
+            tb,
+            recent: read_rows::<EpisodeRow>(&out.join("metrics.csv"))
+                .unwrap_or_default()
+                .into_iter()
+                .map(|r| r.episode_return)
+                .collect(),
+        })
+    }
+}
+
 /// The learner side of a run, shared by the embedded `train` loop and the learner service: the
 /// SAC learner, the Self-Transfer schedule, the run folder (config, metrics, diagnostics,
 /// TensorBoard, checkpoints, plot) and resumption.
@@ -69,12 +119,7 @@ pub struct Trainer {
     pub(crate) state: LoopState,
     self_transfer: bool,
     ckpt_root: PathBuf,
-    episodes_log: CsvLog<EpisodeRow>,
-    diagnostics_log: CsvLog<DiagnosticsRow>,
-    evaluations_log: CsvLog<EvaluationRow>,
-    last_eval_step: Option<u64>,
-    tb: EventWriter,
-    recent: Vec<f64>,
+    logs: RunLogs,
     started: Instant,
     wall_before: f64,
     steps_before: u64,
@@ -153,32 +198,12 @@ impl Trainer {
             candidates: cfg.candidates,
             psi: cfg.psi,
         });
-        let counters = learner.counters.clone();
-        let keep_episode = |r: &EpisodeRow| r.episode < counters.episodes;
-        let keep_update = |r: &DiagnosticsRow| r.update <= counters.updates;
-        let episodes_log = CsvLog::open(&out.join("metrics.csv"), Some(&keep_episode))?;
-        let diagnostics_log = CsvLog::open(&out.join("diagnostics.csv"), Some(&keep_update))?;
-        let keep_evaluation = |r: &EvaluationRow| r.step <= counters.env_steps;
-        let evaluations_log = CsvLog::open(&out.join("evaluations.csv"), Some(&keep_evaluation))?;
+        let counters = &learner.counters;
         if cfg.eval_every_steps > 0 && state.next_eval <= counters.env_steps {
             state.next_eval =
                 (counters.env_steps / cfg.eval_every_steps + 1) * cfg.eval_every_steps;
         }
-        let mut tb = if restored {
-            EventWriter::resume(&out.join("tb"), counters.env_steps as i64)?
-        } else {
-            EventWriter::create(&out.join("tb"))?
-        };
-        tb.text(
-            counters.env_steps as i64,
-            "config",
-            &format!("```toml\n{}\n```", cfg.to_toml()),
-        )?;
-        let recent: Vec<f64> = read_rows::<EpisodeRow>(&out.join("metrics.csv"))
-            .unwrap_or_default()
-            .into_iter()
-            .map(|r| r.episode_return)
-            .collect();
+        let logs = RunLogs::open(out, cfg, counters, restored)?;
         tracing::info!(env = %cfg.env, method = ?cfg.method, seed = cfg.seed, steps = cfg.steps, out = %out.display(), "training");
         Ok(Self {
             cfg: cfg.clone(),
@@ -192,15 +217,7 @@ impl Trainer {
             state,
             self_transfer: cfg.method.self_transfers() && cfg.advisor.is_none(),
             ckpt_root,
-            episodes_log,
-            diagnostics_log,
-            evaluations_log,
-            last_eval_step: read_rows::<EvaluationRow>(&out.join("evaluations.csv"))
-                .unwrap_or_default()
-                .last()
-                .map(|r| r.step),
-            tb,
-            recent,
+            logs,
             started: Instant::now(),
             diag_every: cfg.diagnostics_every_updates.max(1),
         })
@@ -234,7 +251,7 @@ impl Trainer {
         let want_stats = due > 0 && (updates + due) / every > updates / every;
         if let Some(s) = learner.train_due(want_stats) {
             let c = &learner.counters;
-            self.diagnostics_log.write(&DiagnosticsRow {
+            self.logs.diagnostics.write(&DiagnosticsRow {
                 update: c.updates,
                 step: c.env_steps,
                 critic_loss: s.critic_loss,
@@ -244,7 +261,7 @@ impl Trainer {
                 entropy: s.entropy,
                 q_mean: s.q_mean,
             })?;
-            self.tb.scalars(
+            self.logs.tb.scalars(
                 c.env_steps as i64,
                 &[
                     ("losses/critic", s.critic_loss),
@@ -270,7 +287,7 @@ impl Trainer {
     }
 
     pub fn last_mean_return(&self, n: usize) -> f64 {
-        last_mean(&self.recent, n)
+        last_mean(&self.logs.recent, n)
     }
 
     /// Books a finished episode: its metrics row, the Self-Transfer step (returns true when
@@ -287,7 +304,7 @@ impl Trainer {
         self.learner.end_episode();
         let wall_s = self.wall_before + self.started.elapsed().as_secs_f64();
         let c = self.learner.counters.clone();
-        self.episodes_log.write(&EpisodeRow {
+        self.logs.episodes.write(&EpisodeRow {
             episode,
             step: c.env_steps,
             episode_return,
@@ -315,7 +332,7 @@ impl Trainer {
             );
             self.advisor = Some(AdvisorPolicy::Native(frozen));
             switched = true;
-            self.tb.text(
+            self.logs.tb.text(
                 c.env_steps as i64,
                 "self_transfer",
                 &format!(
@@ -340,8 +357,8 @@ impl Trainer {
         if let Some(share) = advice.argmax_share() {
             scalars.push(("charts/argmax_share", share));
         }
-        self.tb.scalars(c.env_steps as i64, &scalars)?;
-        self.recent.push(episode_return);
+        self.logs.tb.scalars(c.env_steps as i64, &scalars)?;
+        self.logs.recent.push(episode_return);
         self.evaluate_if_due()?;
         if c.env_steps >= self.state.next_checkpoint || c.env_steps >= self.cfg.steps {
             while self.state.next_checkpoint <= c.env_steps {
@@ -349,7 +366,7 @@ impl Trainer {
             }
             self.state.wall_s = wall_s;
             self.checkpoint()?;
-            self.tb.flush()?;
+            self.logs.tb.flush()?;
         }
         Ok(switched)
     }
@@ -374,7 +391,7 @@ impl Trainer {
             EVAL_SEED,
         );
         let returns: Vec<String> = summary.returns.iter().map(f64::to_string).collect();
-        self.evaluations_log.write(&EvaluationRow {
+        self.logs.evaluations.write(&EvaluationRow {
             step,
             episode,
             mean_return: summary.mean_return,
@@ -383,14 +400,14 @@ impl Trainer {
             episodes: summary.episodes,
             returns: returns.join(";"),
         })?;
-        self.tb.scalars(
+        self.logs.tb.scalars(
             step as i64,
             &[
                 ("eval/mean_return", summary.mean_return),
                 ("eval/mean_length", summary.mean_length),
             ],
         )?;
-        self.last_eval_step = Some(step);
+        self.logs.last_eval_step = Some(step);
         tracing::info!(
             step,
             mean_return = summary.mean_return,
@@ -415,11 +432,11 @@ impl Trainer {
         if self.cfg.eval_every_steps > 0 {
             // Due now, so that the run's last evaluation is at its last step.
             self.state.next_eval = self.state.next_eval.min(self.learner.counters.env_steps);
-            if self.last_eval_step != Some(self.learner.counters.env_steps) {
+            if self.logs.last_eval_step != Some(self.learner.counters.env_steps) {
                 self.evaluate_if_due()?;
             }
         }
-        self.tb.flush()?;
+        self.logs.tb.flush()?;
         let cfg = self.cfg.clone();
         let wall_s = self.wall_before + self.started.elapsed().as_secs_f64();
         self.learner.sac.actor.save_snapshot(
@@ -443,7 +460,7 @@ impl Trainer {
             episodes: c.episodes,
             env_steps: c.env_steps,
             updates: c.updates,
-            last10_mean_return: last_mean(&self.recent, 10),
+            last10_mean_return: last_mean(&self.logs.recent, 10),
             wall_s,
             steps_per_sec: self.steps_per_sec(),
             learners: Vec::new(),

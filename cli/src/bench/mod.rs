@@ -27,6 +27,7 @@ pub struct AdvisorBenchArgs {
     /// An advisor to load; without it, one is started in this process on a loopback port.
     #[arg(long)]
     pub addr: Option<String>,
+    /// The environment whose observations the queries carry.
     #[arg(long, default_value = "pendulum")]
     pub env: String,
     /// Concurrent callers (a comma-separated list runs one case each).
@@ -35,8 +36,10 @@ pub struct AdvisorBenchArgs {
     /// States per request (a list runs one case each).
     #[arg(long, value_delimiter = ',', default_value = "1")]
     pub states_per_request: Vec<usize>,
+    /// Timed seconds per case.
     #[arg(long, default_value_t = 5.0)]
     pub seconds: f64,
+    /// N, advisor candidates per state.
     #[arg(long, default_value_t = DEFAULT_CANDIDATES as u32)]
     pub candidates: u32,
     /// Offered requests/s over all callers, sent on a fixed schedule (open loop; latency
@@ -63,10 +66,13 @@ pub struct AdvisorBenchArgs {
 // The flags of `bench intersect`.
 #[derive(clap::Args)]
 pub struct IntersectBenchArgs {
+    /// N, advisor candidates per state.
     #[arg(long, default_value_t = DEFAULT_CANDIDATES)]
     pub candidates: usize,
+    /// Action dimensions to time (one case each).
     #[arg(long, value_delimiter = ',', default_value = "1,3,6,8")]
     pub act_dims: Vec<usize>,
+    /// Timed queries per case.
     #[arg(long, default_value_t = 2000)]
     pub queries: usize,
     /// Accepted for symmetry; output is always JSON lines.
@@ -91,14 +97,19 @@ pub struct EnvsBenchArgs {
 // The flags of `bench sac`.
 #[derive(clap::Args)]
 pub struct SacBenchArgs {
+    /// Observation dimensions (Hopper: 15).
     #[arg(long, default_value_t = 15)]
     pub obs_dim: usize,
+    /// Action dimensions (Hopper: 3).
     #[arg(long, default_value_t = 3)]
     pub act_dim: usize,
+    /// Minibatch size of each update.
     #[arg(long, default_value_t = 256)]
     pub batch_size: usize,
+    /// Untimed updates first.
     #[arg(long, default_value_t = 50)]
     pub warmup: u64,
+    /// Timed updates.
     #[arg(long, default_value_t = 1000)]
     pub updates: u64,
     /// libtorch threads (0: the default, one per core).

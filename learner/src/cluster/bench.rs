@@ -8,11 +8,13 @@ use super::{ClusterArgs, cluster};
 /// `bench cluster`: the cluster's throughput with each actor count and update ratio.
 #[derive(Args)]
 pub struct ClusterBench {
+    /// The environment the actors step.
     #[arg(long, default_value = "hopper")]
     pub env: String,
     /// Actor processes (a comma-separated list runs one case each).
     #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
     pub actors: Vec<u32>,
+    /// Environments each actor steps.
     #[arg(long, default_value_t = 1)]
     pub envs_per_actor: u32,
     /// Gradient updates per inserted transition, the learner's rate limit (a list runs one
