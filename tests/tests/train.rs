@@ -283,7 +283,8 @@ fn resume_gives_the_counters_of_an_uninterrupted_run() {
         assert_eq!(&r[5], "2");
         assert_eq!(r[6].split(';').count(), 2);
         assert_eq!(
-            &r[4], "200",
+            r[4].parse::<f64>().unwrap(),
+            200.0,
             "deterministic pendulum episodes run to the limit"
         );
     }
