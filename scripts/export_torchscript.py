@@ -29,11 +29,12 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import struct
 import sys
-import tempfile
 from typing import List, Tuple
+
+from torchscript_files import (METADATA_FILE, METADATA_FORMAT, METADATA_VERSION, Refusal,
+                               refuse, write_checked)
 
 PROG = "export-torchscript"
 # policy/src/snapshot.rs
@@ -46,10 +47,6 @@ MAX_HIDDEN_LAYERS = 64
 # policy/src/actor.rs
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
-# policy/src/torchscript_meta.rs
-METADATA_FILE = "selftransfer.json"
-METADATA_FORMAT = "selftransfer-advisor"
-METADATA_VERSION = 1
 # How many folders (the snapshot's own, then its parents) are searched for the run's
 # config.toml, as `trained_env` in cli/src/eval.rs does: actor.st, step-N/, checkpoints/, run/.
 CONFIG_SEARCH_DEPTH = 3
@@ -57,12 +54,6 @@ CHECK_SAMPLES = 100
 TOLERANCE = 1e-6
 
 
-class Refusal(Exception):
-    """An input this tool will not convert: printed as one line, exit code 2."""
-
-
-def refuse(msg: str):
-    raise Refusal(msg)
 
 
 # ---- which snapshot ---------------------------------------------------------------------------
@@ -381,13 +372,6 @@ def check(tmp: str, config: dict, weights: dict, meta: dict) -> float:
     return max(float((mean - ref_mean).abs().max()), float((log_std - ref_log_std).abs().max()))
 
 
-def fsync(path: str):
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
@@ -453,25 +437,15 @@ def main(argv=None) -> int:
           f"policy_version {version}; env {env!r} (from {env_from})")
 
     module = build_module(config, weights)
-    # A fresh folder beside the target (same file system: the rename is atomic; same file
-    # name: the archive inside is named as a direct save would name it).
-    tmp_dir = tempfile.mkdtemp(prefix=f".{PROG}-", dir=os.path.dirname(out))
-    tmp = os.path.join(tmp_dir, os.path.basename(out))
-    try:
-        module.save(tmp, _extra_files={METADATA_FILE: json.dumps(meta)})
-        fsync(tmp)
+
+    def checked(tmp: str) -> Tuple[bool, str]:
         diff = check(tmp, config, weights, meta)
         ok = diff <= TOLERANCE
-        print(f"{PROG}: check on {CHECK_SAMPLES} observations: max |(mean, log_std) - the "
-              f"snapshot's| = {diff:.3g} (tolerance {TOLERANCE:g}): {'ok' if ok else 'FAILED'}")
-        if not ok:
-            print(f"{PROG}: check failed; {a.out} not written", file=sys.stderr)
-            return 1
-        os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    print(f"{PROG}: wrote {a.out} ({os.path.getsize(out)} bytes)")
-    return 0
+        return ok, (f"check on {CHECK_SAMPLES} observations: max |(mean, log_std) - the "
+                    f"snapshot's| = {diff:.3g} (tolerance {TOLERANCE:g}): "
+                    f"{'ok' if ok else 'FAILED'}")
+
+    return write_checked(PROG, module, out, a.out, meta, checked)
 
 
 if __name__ == "__main__":

@@ -13,26 +13,19 @@ import glob
 import json
 import os
 import re
-import shutil
 import sys
-import tempfile
 import zipfile
 from typing import Tuple
 
-FORMAT = "selftransfer-advisor"
-FORMAT_VERSION = 1
+from torchscript_files import (METADATA_FILE, METADATA_FORMAT, METADATA_VERSION, Refusal,
+                               refuse, write_checked)
+
 TOLERANCE = 1e-4
 CHECK_SAMPLES = 100
 # Box dimensions wider than this are sampled like unbounded ones (e.g. bounds at float32's max).
 WIDE = 1e6
 
 
-class Refusal(Exception):
-    """A model this tool cannot convert faithfully: printed as one line, exit code 2."""
-
-
-def refuse(msg: str):
-    raise Refusal(msg)
 
 
 # ---- what the zip says, read without unpickling anything ----------------------------------
@@ -352,9 +345,9 @@ def check(tmp_path: str, model, norm: ObsNormalization | None, meta: dict) -> di
     import numpy as np
     import torch
 
-    extra = {"selftransfer.json": ""}
+    extra = {METADATA_FILE: ""}
     m = torch.jit.load(tmp_path, map_location="cpu", _extra_files=extra)
-    if json.loads(extra["selftransfer.json"]) != meta:
+    if json.loads(extra[METADATA_FILE]) != meta:
         raise SystemExit("import-sb3: check failed: the metadata read back differs from what was written")
     schema = str(m.forward.schema)
     if "Tensor obs)" not in schema:
@@ -415,13 +408,6 @@ def env_id(arg: str | None, model_path: str, model) -> str | None:
         env.close()
     return stem if same else None
 
-
-def fsync(path: str):
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def main(argv=None) -> int:
@@ -485,8 +471,8 @@ def main(argv=None) -> int:
     act_dim = int(model.action_space.shape[0])
     version = saved_version or sb3_version()
     meta = {
-        "format": FORMAT,
-        "version": FORMAT_VERSION,
+        "format": METADATA_FORMAT,
+        "version": METADATA_VERSION,
         "obs_dim": obs_dim,
         "act_dim": act_dim,
         "action_low": [float(x) for x in model.action_space.low],
@@ -508,28 +494,16 @@ def main(argv=None) -> int:
             if norm.enabled else "norm_obs is off: nothing to fold in"))
 
     module = build_module(model.policy.actor, norm, obs_dim)
-    # Written into a fresh folder beside the target (same file system, so the rename is atomic;
-    # same file name, so the archive inside is named as a direct save would name it).
-    tmp_dir = tempfile.mkdtemp(prefix=".import-sb3-", dir=os.path.dirname(out))
-    tmp = os.path.join(tmp_dir, os.path.basename(out))
-    try:
-        module.save(tmp, _extra_files={"selftransfer.json": json.dumps(meta)})
-        fsync(tmp)
+
+    def checked(tmp: str) -> Tuple[bool, str]:
         diff = check(tmp, model, norm, meta)
-        worst = max(diff["action"], diff["mean"], diff["log_std"])
-        ok = worst <= TOLERANCE
-        print(f"import-sb3: check on {diff['observations']} observations: max |action - SB3 "
-              f"predict(deterministic=True)| = {diff['action']:.3g}, max |mean - SB3| = "
-              f"{diff['mean']:.3g}, max |log_std - SB3| = {diff['log_std']:.3g} "
-              f"(tolerance {TOLERANCE:g}): {'ok' if ok else 'FAILED'}")
-        if not ok:
-            print(f"import-sb3: check failed; {a.out} not written", file=sys.stderr)
-            return 1
-        os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    print(f"import-sb3: wrote {a.out} ({os.path.getsize(out)} bytes)")
-    return 0
+        ok = max(diff["action"], diff["mean"], diff["log_std"]) <= TOLERANCE
+        return ok, (f"check on {diff['observations']} observations: max |action - SB3 "
+                    f"predict(deterministic=True)| = {diff['action']:.3g}, max |mean - SB3| = "
+                    f"{diff['mean']:.3g}, max |log_std - SB3| = {diff['log_std']:.3g} "
+                    f"(tolerance {TOLERANCE:g}): {'ok' if ok else 'FAILED'}")
+
+    return write_checked("import-sb3", module, out, a.out, meta, checked)
 
 
 if __name__ == "__main__":
