@@ -51,13 +51,7 @@ pub fn trained_env(path: &Path) -> Result<String> {
     for dir in path.ancestors().skip(usize::from(path.is_file())).take(3) {
         let config = dir.join("config.toml");
         if config.is_file() {
-            let text = std::fs::read_to_string(&config)
-                .with_context(|| format!("reading {}", config.display()))?;
-            let table: toml::Table =
-                toml::from_str(&text).with_context(|| format!("parsing {}", config.display()))?;
-            if let Some(env) = table.get("env").and_then(|v| v.as_str()) {
-                return Ok(env.to_owned());
-            }
+            return Ok(selftransfer_learner::config::TrainConfig::load(&config)?.env);
         }
     }
     if path.is_file()

@@ -273,3 +273,29 @@ pub fn latest_checkpoint(run: &Path) -> Option<u64> {
         })
         .max()
 }
+
+/// Writes `{prefix}ca.pem` (a test CA) and `{prefix}server.pem` / `{prefix}server.key` (a
+/// certificate for localhost and 127.0.0.1 that it signs) into `dir`.
+pub fn make_certs(dir: &Path, prefix: &str) {
+    // Distinct subject names: BoringSSL (gRPC's TLS) takes a leaf whose subject equals its
+    // issuer for self-signed, and rcgen gives every certificate the same default name.
+    let mut ca_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    ca_params.distinguished_name.push(
+        rcgen::DnType::CommonName,
+        format!("selftransfer test {prefix}CA"),
+    );
+    let ca = rcgen::CertifiedIssuer::self_signed(ca_params, rcgen::KeyPair::generate().unwrap())
+        .unwrap();
+    let key = rcgen::KeyPair::generate().unwrap();
+    let mut server_params =
+        rcgen::CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])
+            .unwrap();
+    server_params
+        .distinguished_name
+        .push(rcgen::DnType::CommonName, "localhost");
+    let cert = server_params.signed_by(&key, &ca).unwrap();
+    std::fs::write(dir.join(format!("{prefix}ca.pem")), ca.pem()).unwrap();
+    std::fs::write(dir.join(format!("{prefix}server.pem")), cert.pem()).unwrap();
+    std::fs::write(dir.join(format!("{prefix}server.key")), key.serialize_pem()).unwrap();
+}

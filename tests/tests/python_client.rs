@@ -13,7 +13,6 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, DnType, IsCa, KeyPair};
 use selftransfer_e2e::{Service, run_ok};
 
 fn python() -> Option<PathBuf> {
@@ -61,29 +60,6 @@ fn run_python(py: &Path, script: &str, args: &[&str]) -> serde_json::Value {
     println!("{script}: {stdout}");
     let line = stdout.lines().last().unwrap_or_default();
     serde_json::from_str(line).unwrap_or_else(|e| panic!("{script}: not JSON ({e}): {stdout}"))
-}
-
-/// Writes `ca.pem`, `server.pem` and `server.key` (for localhost and 127.0.0.1) into `dir` (as
-/// tests/tls.rs does).
-fn make_certs(dir: &Path, prefix: &str) {
-    // Distinct subject names: BoringSSL (gRPC's TLS) takes a leaf whose subject equals its
-    // issuer for self-signed, and rcgen gives every certificate the same default name.
-    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
-    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    ca_params
-        .distinguished_name
-        .push(DnType::CommonName, format!("selftransfer test {prefix}CA"));
-    let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate().unwrap()).unwrap();
-    let key = KeyPair::generate().unwrap();
-    let mut server_params =
-        CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()]).unwrap();
-    server_params
-        .distinguished_name
-        .push(DnType::CommonName, "localhost");
-    let cert = server_params.signed_by(&key, &ca).unwrap();
-    std::fs::write(dir.join(format!("{prefix}ca.pem")), ca.pem()).unwrap();
-    std::fs::write(dir.join(format!("{prefix}server.pem")), cert.pem()).unwrap();
-    std::fs::write(dir.join(format!("{prefix}server.key")), key.serialize_pem()).unwrap();
 }
 
 #[test]
@@ -242,8 +218,8 @@ fn the_async_client_makes_every_call() {
 fn the_python_client_verifies_a_live_advisors_tls() {
     let Some(py) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
-    make_certs(dir.path(), "");
-    make_certs(dir.path(), "other-");
+    selftransfer_e2e::make_certs(dir.path(), "");
+    selftransfer_e2e::make_certs(dir.path(), "other-");
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_owned();
     let (cert, key, ca, other_ca) = (
         p("server.pem"),

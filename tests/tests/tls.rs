@@ -2,31 +2,13 @@
 //! test CA; clients that trust the CA get answers, plaintext clients and clients trusting
 //! another CA are refused, and bad certificate files are clear errors at start-up.
 
-use std::path::Path;
-
-use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
 use selftransfer_e2e::{Service, run, run_ok, stdout_json};
-
-/// Writes `ca.pem`, `server.pem` and `server.key` (for localhost and 127.0.0.1) into `dir`.
-fn make_certs(dir: &Path, prefix: &str) {
-    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
-    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate().unwrap()).unwrap();
-    let key = KeyPair::generate().unwrap();
-    let cert = CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])
-        .unwrap()
-        .signed_by(&key, &ca)
-        .unwrap();
-    std::fs::write(dir.join(format!("{prefix}ca.pem")), ca.pem()).unwrap();
-    std::fs::write(dir.join(format!("{prefix}server.pem")), cert.pem()).unwrap();
-    std::fs::write(dir.join(format!("{prefix}server.key")), key.serialize_pem()).unwrap();
-}
 
 #[test]
 fn services_serve_tls_and_clients_verify_it() {
     let dir = tempfile::tempdir().unwrap();
-    make_certs(dir.path(), "");
-    make_certs(dir.path(), "other-");
+    selftransfer_e2e::make_certs(dir.path(), "");
+    selftransfer_e2e::make_certs(dir.path(), "other-");
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_owned();
     let (cert, key, ca, other_ca) = (
         p("server.pem"),
