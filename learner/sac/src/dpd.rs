@@ -37,7 +37,7 @@ pub struct DpdConfig {
     /// Learning rate of the distillation optimiser (`None`: the actor's).
     pub lr: Option<f64>,
     /// Where the student's critic is read in the advantage xi (DPD code: the teacher's
-    /// action). A file without the field predates the option and meant `own-action`.
+    /// action). A file without the field reads as `own-action`, the setting it was written with.
     #[serde(default = "StudentQ::before_the_option")]
     pub student_q: StudentQ,
 }
@@ -413,7 +413,7 @@ mod tests {
         let own = teacher_better(StudentQ::OwnAction);
         assert!(own > 0.0 && own < 1.0, "{own}");
         assert_eq!(DpdConfig::default().student_q, StudentQ::TeacherAction);
-        // A config written before the option read as what it meant then.
+        // A config without the field reads as own-action.
         let old: DpdConfig = toml::from_str("beta = 1.0\nbatch_size = 512").unwrap();
         assert_eq!(old.student_q, StudentQ::OwnAction);
     }
