@@ -409,7 +409,7 @@ pub struct SacArgs {
     pub target_entropy: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     #[arg(long, help_heading = "SAC", help = by_preset(
-        "Arithmetic of the updates' matrix products: f32 or bf16 (mixed precision)",
+        "Arithmetic of the updates' matrix products: auto (bf16 on a CPU with native bf16, f32 elsewhere), f32 or bf16 (mixed precision)",
         |c| c.precision.name().to_string(),
     ))]
     pub precision: Option<selftransfer_policy::Precision>,
@@ -488,8 +488,11 @@ impl TrainConfig {
         merge(&mut merged, file);
         merge(&mut merged, args.overlay()?);
         merged.insert("preset".into(), toml::Value::try_from(preset)?);
-        let cfg: TrainConfig = merged.try_into().context("invalid configuration")?;
+        let mut cfg: TrainConfig = merged.try_into().context("invalid configuration")?;
         cfg.validate()?;
+        // The run's config records the precision its updates run in, not `auto`.
+        let device = selftransfer_policy::parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
+        cfg.sac.precision = cfg.sac.precision.resolve(device);
         Ok(cfg)
     }
 

@@ -34,13 +34,15 @@ impl ActorConfig {
     }
 }
 
-/// Arithmetic of the networks in SAC updates. `Bf16` runs every layer in bfloat16 (AMX /
-/// AVX512-BF16 on recent Xeons) from bf16 copies of the f32 master weights, which receive the
-/// gradients ("mixed precision"); losses, log-probabilities and the optimiser stay f32.
+/// Arithmetic of the networks in SAC updates. `Bf16` runs every layer in bfloat16 from bf16
+/// copies of the f32 master weights, which receive the gradients ("mixed precision"); losses,
+/// log-probabilities and the optimiser stay f32. `Auto` is bf16 on a CPU with native bf16
+/// arithmetic and f32 everywhere else (see [`Precision::resolve`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     #[default]
+    Auto,
     F32,
     Bf16,
 }
@@ -49,15 +51,49 @@ impl Precision {
     /// The name used on the command line and in configs.
     pub fn name(self) -> &'static str {
         match self {
+            Self::Auto => "auto",
             Self::F32 => "f32",
             Self::Bf16 => "bf16",
         }
     }
-    pub fn kind(self) -> Kind {
+
+    /// The precision an update on `device` runs in: `Auto` becomes `Bf16` on a CPU with native
+    /// bf16 arithmetic ([`cpu_has_native_bf16`]) and `F32` otherwise (on accelerators too: bf16
+    /// learning is shown equal only on the CPU, results/pendulum-bf16). Without native units
+    /// a bf16 update runs about 30x slower than f32 (docs/ARCHITECTURE.md, "What bounds each part").
+    pub fn resolve(self, device: Device) -> Self {
         match self {
-            Self::F32 => Kind::Float,
-            Self::Bf16 => Kind::BFloat16,
+            Self::Auto if device == Device::Cpu && cpu_has_native_bf16() => Self::Bf16,
+            Self::Auto => Self::F32,
+            chosen => chosen,
         }
+    }
+
+    /// The tensor kind of the layers (`Auto` as resolved for the CPU).
+    pub fn kind(self) -> Kind {
+        match self.resolve(Device::Cpu) {
+            Self::Bf16 => Kind::BFloat16,
+            _ => Kind::Float,
+        }
+    }
+}
+
+/// Whether this CPU has bf16 dot products in hardware (AVX512-BF16; every CPU with AMX-BF16 has
+/// it too, and oneDNN then uses the AMX tiles).
+pub fn cpu_has_native_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -65,9 +101,12 @@ impl std::str::FromStr for Precision {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
+            "auto" => Ok(Self::Auto),
             "f32" | "fp32" => Ok(Self::F32),
             "bf16" => Ok(Self::Bf16),
-            _ => Err(format!("unknown precision {s:?}: expected f32 or bf16")),
+            _ => Err(format!(
+                "unknown precision {s:?}: expected auto, f32 or bf16"
+            )),
         }
     }
 }

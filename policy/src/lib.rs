@@ -17,7 +17,10 @@ mod scale;
 mod snapshot;
 mod torchscript_meta;
 
-pub use actor::{ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers};
+pub use actor::{
+    ActorConfig, GaussianActor, LOG_STD_MAX, LOG_STD_MIN, Precision, cast_layers,
+    cpu_has_native_bf16,
+};
 pub use advisor::{
     ADVISOR_THREADS_ENV, AdvisorError, AdvisorPolicy, GaussianPolicy, advisor_torch_threads,
 };

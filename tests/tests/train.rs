@@ -505,7 +505,13 @@ fn env_and_bench_commands_print_machine_readable_output() {
         "--json",
     ]));
     assert!(bench["updates_per_sec"].as_f64().unwrap() > 0.0);
-    assert_eq!(bench["precision"], "f32");
+    // `--precision auto`, the default: bf16 only where the CPU has native bf16 units.
+    let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let native_bf16 = flags
+        .lines()
+        .find(|l| l.starts_with("flags"))
+        .is_some_and(|l| l.split_whitespace().any(|f| f == "avx512_bf16"));
+    assert_eq!(bench["precision"], if native_bf16 { "bf16" } else { "f32" });
     let bf16 = stdout_json(&run_ok(&[
         "bench",
         "sac",

@@ -115,8 +115,8 @@ pub struct SacBenchArgs {
     /// libtorch threads (0: the default, one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// f32 or bf16 matrix products.
-    #[arg(long, default_value = "f32")]
+    /// Matrix products: auto (bf16 on a CPU with native bf16, f32 elsewhere), f32 or bf16.
+    #[arg(long, default_value_t = selftransfer_sac::SacConfig::default().precision)]
     pub precision: selftransfer_policy::Precision,
     /// Gradients: auto (manual on the CPU), manual or autograd.
     #[arg(long, default_value = "auto")]

@@ -73,9 +73,10 @@ pub struct SacConfig {
     pub hidden: Vec<usize>,
     /// Adam's epsilon (PyTorch's default 1e-8).
     pub adam_eps: f64,
-    /// Arithmetic of the updates' matrix products (every layer, forward and backward): `f32` or
-    /// `bf16` (mixed precision, f32 master weights; fast on CPUs with AMX). Acting always runs
-    /// in f32.
+    /// Arithmetic of the updates' matrix products (every layer, forward and backward): `f32`,
+    /// `bf16` (mixed precision, f32 master weights; fast on CPUs with AMX) or `auto` (bf16 only
+    /// on a CPU with native bf16). A run's config records what `auto` resolved to. Acting always
+    /// runs in f32.
     pub precision: Precision,
     /// How the gradients of an update are computed: `manual` (the chain rule written out,
     /// learner/src/grads.rs), `autograd` (libtorch's), or `auto` (manual on the CPU, autograd
@@ -141,7 +142,7 @@ impl SacConfig {
             target_entropy: None,
             hidden: vec![256, 256],
             adam_eps: 1e-8,
-            precision: Precision::F32,
+            precision: Precision::Auto,
             backward: Backward::Auto,
         };
         match preset {

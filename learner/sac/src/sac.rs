@@ -53,12 +53,13 @@ pub struct Sac {
 impl Sac {
     /// Fresh networks and optimisers, initialised from `seed`.
     pub fn new(
-        config: SacConfig,
+        mut config: SacConfig,
         obs_dim: usize,
         action_scale: ActionScale,
         seed: u64,
         device: Device,
     ) -> Self {
+        config.precision = config.precision.resolve(device);
         let act_dim = action_scale.dim();
         let mut actor_config = ActorConfig::new(obs_dim, act_dim, action_scale);
         actor_config.hidden = config.hidden.clone();
