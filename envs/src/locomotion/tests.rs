@@ -726,3 +726,40 @@ fn foot_holds_on_the_floor_under_an_ankle_torque_as_in_pybullet() {
     assert!((obs[7] + 0.2556).abs() < 0.03, "pitch {}", obs[7]);
     assert!((obs[12] + 0.3262).abs() < 0.03, "foot p {}", obs[12]);
 }
+
+#[test]
+fn deep_violations_are_held_under_load() {
+    // Spec §6.3: a joint deeply past a limit may return but never go deeper, whatever pushes it.
+    // Each joint of each robot in turn is placed 0.3 rad past one end, on the floor, and its own
+    // actuator pushes it deeper at full torque for 200 steps while the robot's weight rests on
+    // it. The limit's push-back is soft, so the joint may give a little, but no more than
+    // PyBullet's limits give under random actions (up to about 0.08 rad: spec §6.3, 0-5 % of
+    // samples beyond |p| = 1.05). A limit that only stopped the joint's velocity let a cheetah
+    // thigh sink 0.37 rad in 100 steps here.
+    let mut worst = (0.0f32, "", 0, 0);
+    for (name, build, _, act_dim, _, _, _) in ENVS {
+        let mut env = build();
+        let mut obs = vec![0.0; env.spec().obs_dim()];
+        for joint in 0..act_dim {
+            for side in [0, 1] {
+                reset(&mut env, 3);
+                let range = env.joint_ranges()[joint];
+                let mut angles = env.joint_angles();
+                let outward = if side == 0 { -1.0 } else { 1.0 };
+                let held = range[side] + outward * 0.3;
+                angles[joint] = held;
+                env.set_joint_angles(&angles, &mut obs);
+                let mut action = vec![0.0; act_dim];
+                action[joint] = outward;
+                for _ in 0..200 {
+                    env.step(&action, &mut obs);
+                    let given = outward * (env.joint_angles()[joint] - held);
+                    if given > worst.0 {
+                        worst = (given, name, joint, side);
+                    }
+                }
+            }
+        }
+    }
+    assert!(worst.0 < 0.1, "gave {worst:?} (rad, env, joint, end)");
+}

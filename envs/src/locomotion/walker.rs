@@ -37,12 +37,17 @@ pub const OBS_CLIP: f32 = 5.0;
 pub const CONTACT_DISTANCE: f32 = 0.01;
 /// Reset noise on every actuated joint: U(−0.1, 0.1) rad, zero velocity (spec §1.5).
 pub const RESET_NOISE: f32 = 0.1;
-/// Joint-limit violations shallower than this are pushed back; deeper ones only stop getting
-/// deeper (pybullet's split-impulse threshold, spec §6.3).
+/// Joint-limit violations shallower than this are pushed back into the range; deeper ones are
+/// held where they are, no deeper (pybullet's split-impulse threshold, spec §6.3).
 pub const LIMIT_RESTORE_DEPTH: f32 = 0.04;
 /// pybullet's error reduction per 0.0165/4 s sub-step for shallow limit violations (spec §6.3).
 pub const LIMIT_RESTORE_ERP: f32 = 0.2;
 const PYBULLET_SUBSTEP: f32 = CONTROL_DT / 4.0;
+/// Rapier's solver iterations per substep. Each pass solves the joints before the contacts, so
+/// with one the contacts leave a loaded joint 0.04 rad or more past its limit, where pybullet
+/// holds it within 0.002 rad (results/halfcheetah-300k/gate); with two the limits hold (test
+/// `deep_violations_are_held_under_load`), at 3-15 % fewer env steps/s (docs/ENVIRONMENTS.md).
+pub const PGS_ITERATIONS: usize = 2;
 
 /// Every container rapier steps, cloned as a whole to reset (rapier notes §7).
 #[derive(Clone)]
@@ -71,15 +76,6 @@ struct LinkBody {
     origin: Vector,
 }
 
-/// How a joint limit currently treats a violation (spec §6.3, rapier notes §2).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum LimitMode {
-    /// Within the limits or shallowly past them: the violation is pushed back.
-    Restoring,
-    /// Deeply past a limit: the joint may not go deeper, but is not pushed back.
-    Sticking,
-}
-
 /// An actuated hinge as simulated.
 struct Joint {
     child: RigidBodyHandle,
@@ -90,7 +86,9 @@ struct Joint {
     axis: Vector,
     range: [f32; 2],
     max_torque: f32,
-    limit_mode: LimitMode,
+    /// The limits its constraint holds now: `range`, with an end moved out to a deep violation
+    /// that is held (spec §6.3; see `held_limits`).
+    held: [f32; 2],
 }
 
 /// One of the four locomotion environments (no time limit; the registry wraps it).
@@ -142,6 +140,7 @@ impl Walker {
         let params = IntegrationParameters {
             dt: CONTROL_DT,
             num_solver_iterations: robot.substeps,
+            num_internal_pgs_iterations: PGS_ITERATIONS,
             ..IntegrationParameters::default()
         };
 
@@ -235,8 +234,8 @@ impl Walker {
         mb.generalized_velocity_mut().fill(0.0);
         mb.forward_kinematics(&self.world.bodies, false);
         mb.update_rigid_bodies(&mut self.world.bodies, true);
-        // Each limit's mode follows the new depth of its violation.
-        self.update_limit_modes();
+        // The joints are placed anew: each is held by the depth of its new violation.
+        self.update_held_limits(true);
         self.read_joints();
         let state = self.torso_state();
         self.potential = reward::potential(state.body_xy, f64::from(CONTROL_DT));
@@ -256,10 +255,6 @@ impl Walker {
     /// Rapier substeps per control step.
     pub fn substeps(&self) -> usize {
         self.robot.substeps
-    }
-
-    fn substep_dt(&self) -> f32 {
-        CONTROL_DT / self.substeps() as f32
     }
 
     /// Joint ranges `[lo, hi]` in rad, in action order.
@@ -347,29 +342,22 @@ impl Walker {
         }
     }
 
-    /// Switches each joint limit between pushing back and sticking, by the depth of its
-    /// violation at the start of the step (spec §6.3 option (b); rapier notes §2).
-    fn update_limit_modes(&mut self) {
-        let restoring = restoring_limit_softness(self.substep_dt());
+    /// Moves each joint's held limits to follow its angle at the start of the step (spec §6.3
+    /// option (b)). `placed`: the joints were just put where they are (a reset), so no earlier
+    /// hold applies.
+    fn update_held_limits(&mut self, placed: bool) {
         let (mb, _) = self
             .world
             .multibody_joints
             .get_mut(self.torso_joint)
             .expect("the torso is in the multibody");
         for joint in &mut self.joints {
-            let q = hinge_angle(mb, joint.link_id);
-            let depth = (q - joint.range[1]).max(joint.range[0] - q);
-            let mode = if depth < LIMIT_RESTORE_DEPTH {
-                LimitMode::Restoring
-            } else {
-                LimitMode::Sticking
-            };
-            if mode != joint.limit_mode {
-                joint.limit_mode = mode;
-                mb.link_mut(joint.link_id).unwrap().joint.data.softness = match mode {
-                    LimitMode::Restoring => restoring,
-                    LimitMode::Sticking => STICKING_LIMIT_SOFTNESS,
-                };
+            let before = if placed { joint.range } else { joint.held };
+            let held = held_limits(joint.range, before, hinge_angle(mb, joint.link_id));
+            if held != joint.held {
+                joint.held = held;
+                let data = &mut mb.link_mut(joint.link_id).unwrap().joint.data;
+                data.set_limits(JointAxis::AngX, held);
             }
         }
     }
@@ -469,11 +457,25 @@ impl Walker {
     }
 }
 
-/// No positional push-back: the limit row only stops the joint going deeper.
-const STICKING_LIMIT_SOFTNESS: SpringCoefficients<f32> = SpringCoefficients {
-    natural_frequency: 0.0,
-    damping_ratio: 1.0,
-};
+/// The limits that hold a joint at angle `q`, given its `range` and the limits `held` before.
+///
+/// Less than `LIMIT_RESTORE_DEPTH` past an end (or within the range), the range itself: the
+/// violation is pushed back. Deeper past an end, that end moves out to the joint and from then
+/// on follows it back toward the range, never deeper: the joint may return but not sink. Every
+/// limit pushes a violation back at pybullet's rate, so what the joint drifts past a held end
+/// within a step (rapier solves contacts after joints, and they leave some under load) is undone
+/// instead of accumulated, which a limit without push-back would do.
+fn held_limits(range: [f32; 2], held: [f32; 2], q: f32) -> [f32; 2] {
+    let [lo, hi] = range;
+    let mut next = range;
+    if q < lo - LIMIT_RESTORE_DEPTH {
+        next[0] = if held[0] < lo { held[0].max(q) } else { q };
+    }
+    if q > hi + LIMIT_RESTORE_DEPTH {
+        next[1] = if held[1] > hi { held[1].min(q) } else { q };
+    }
+    next
+}
 
 /// A limit softness that pushes a shallow violation back at pybullet's rate (ERP 0.2 per
 /// pybullet sub-step, so a proportionally larger ERP per longer rapier substep). Rapier's
@@ -520,12 +522,12 @@ impl Env for Walker {
             let angle = self.rng.random_range(-RESET_NOISE..RESET_NOISE);
             let link = mb.link_mut(joint.link_id).unwrap();
             link.joint.apply_displacement(&[angle]);
-            // The restored world has every limit in its built, restoring mode.
-            joint.limit_mode = LimitMode::Restoring;
+            // The restored world has every joint's built limits: its range.
+            joint.held = joint.range;
         }
         mb.forward_kinematics(&self.world.bodies, false);
         mb.update_rigid_bodies(&mut self.world.bodies, true);
-        self.update_limit_modes();
+        self.update_held_limits(true);
 
         self.feet_contact.fill(0.0);
         self.read_joints();
@@ -539,7 +541,7 @@ impl Env for Walker {
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepOutcome {
         assert_eq!(action.len(), self.joints.len(), "action length");
         self.apply_forces(action);
-        self.update_limit_modes();
+        self.update_held_limits(false);
         let world = &mut self.world;
         self.pipeline.step(
             Vector::new(0.0, 0.0, -GRAVITY),

@@ -6,7 +6,7 @@ use rapier3d::na::Unit;
 use rapier3d::prelude::*;
 
 use super::restoring_limit_softness;
-use super::{CONTROL_DT, GROUND_FRICTION, Joint, LimitMode, LinkBody, World};
+use super::{CONTROL_DT, GROUND_FRICTION, Joint, LinkBody, World};
 use crate::locomotion::robot::{Link, Robot, Root, Shape};
 
 const ROBOT_GROUP: Group = Group::GROUP_1;
@@ -201,7 +201,7 @@ fn add_hinges(
             axis: Vector::from(hinge.axis).normalize(),
             range: hinge.range,
             max_torque: hinge.max_torque,
-            limit_mode: LimitMode::Restoring,
+            held: hinge.range,
         });
     }
     (joints, torso_joint)
