@@ -60,7 +60,7 @@ impl Precision {
     /// The precision an update on `device` runs in: `Auto` becomes `Bf16` on a CPU with native
     /// bf16 arithmetic ([`cpu_has_native_bf16`]) and `F32` otherwise (on accelerators too: bf16
     /// learning is shown equal only on the CPU, results/pendulum-bf16). Without native units
-    /// a bf16 update runs about 30x slower than f32 (docs/ARCHITECTURE.md, "What bounds each part").
+    /// a bf16 update runs over 30x slower than f32 (docs/ARCHITECTURE.md, "What bounds each part").
     pub fn resolve(self, device: Device) -> Self {
         match self {
             Self::Auto if device == Device::Cpu && cpu_has_native_bf16() => Self::Bf16,

@@ -45,8 +45,9 @@ pub const LIMIT_RESTORE_ERP: f32 = 0.2;
 const PYBULLET_SUBSTEP: f32 = CONTROL_DT / 4.0;
 /// Rapier's solver iterations per substep. Each pass solves the joints before the contacts, so
 /// with one the contacts leave a loaded joint 0.04 rad or more past its limit, where pybullet
-/// holds it within 0.002 rad (results/halfcheetah-300k/gate); with two the limits hold (test
-/// `deep_violations_are_held_under_load`), at 3-15 % fewer env steps/s (docs/ENVIRONMENTS.md).
+/// holds it within 0.002 rad (results/halfcheetah-300k/gate); with two it stays at the limit
+/// there, and no joint gives more than 0.1 rad in `deep_violations_are_held_under_load`, at
+/// 3-15 % fewer env steps/s (docs/ENVIRONMENTS.md).
 pub const PGS_ITERATIONS: usize = 2;
 
 /// Every container rapier steps, cloned as a whole to reset (rapier notes §7).
