@@ -9,8 +9,9 @@ built. Prints one JSON line.
 import argparse
 import json
 import os
-import sys
 import time
+
+from peer_sac import load_sac
 
 
 def main() -> None:
@@ -25,18 +26,7 @@ def main() -> None:
 
     import gymnasium as gym
 
-    if a.lib == "sb3":
-        import torch
-        from stable_baselines3 import SAC
-
-        torch.set_num_threads(threads)
-    else:
-        # XLA's CPU client uses every core; one thread is its known single-threaded recipe.
-        if threads == 1:
-            os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-        elif threads != os.cpu_count():
-            sys.exit("sbx: --threads must be 1 or the number of cores")
-        from sbx import SAC
+    SAC, version = load_sac(a.lib, threads)
 
     env = gym.make(a.env)
     model = SAC("MlpPolicy", env, seed=a.seed, device="cpu", verbose=0)
@@ -48,6 +38,7 @@ def main() -> None:
             {
                 "bench": "train",
                 "lib": a.lib,
+                "peer": version,
                 "env": a.env,
                 "steps": a.steps,
                 "steps_per_sec": a.steps / secs,

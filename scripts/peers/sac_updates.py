@@ -12,6 +12,8 @@ import os
 import sys
 import time
 
+from peer_sac import load_sac
+
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -27,23 +29,7 @@ def main() -> None:
     import numpy as np
     import gymnasium as gym
 
-    if a.lib == "sb3":
-        import torch
-        from stable_baselines3 import SAC
-
-        torch.set_num_threads(threads)
-        version = f"stable-baselines3 {__import__('stable_baselines3').__version__}, torch {torch.__version__}"
-    else:
-        # XLA's CPU client sizes its thread pool from this flag (set before jax loads).
-        # XLA's CPU client uses every core; one thread is its known single-threaded recipe.
-        if threads == 1:
-            os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-        elif threads != os.cpu_count():
-            sys.exit("sbx: --threads must be 1 or the number of cores")
-        import jax
-        from sbx import SAC
-
-        version = f"sbx {__import__('sbx').__version__}, jax {jax.__version__} ({jax.default_backend()})"
+    SAC, version = load_sac(a.lib, threads)
 
     class Dims(gym.Env):
         observation_space = gym.spaces.Box(-np.inf, np.inf, (a.obs_dim,), np.float32)
