@@ -2,7 +2,8 @@
 //! `selftransfer eval --trace`: episode, t, reward, observation before the step, action) on one
 //! of our locomotion envs from the trace's first state (its joint angles, read back from the
 //! scaled positions of the first observation, at rest), and prints our observations beside the trace's, step by step,
-//! with the RMS difference of the entries that carry the motion. With a trace written by
+//! with the RMS difference of the entries that carry the motion, and our contact points with the
+//! floor after each step (`cK`: entry K of the observation's contact block; force in N). With a trace written by
 //! results/hopper-zoo/replay_on_pybullet.py (PyBullet started in our reset state), it shows where
 //! our dynamics leave PyBullet's.
 //!
@@ -85,12 +86,25 @@ fn main() -> Result<(), Box<dyn Error>> {
             }
             _ => String::new(),
         };
+        let contacts: Vec<String> = env
+            .contact_points()
+            .iter()
+            .map(|(i, p, dist, normal, friction)| {
+                format!(
+                    "c{i}@({:.3},{:.3}) d {:.1}mm N {normal:.0} f {friction:.0}",
+                    p[0],
+                    p[2],
+                    dist * 1000.0
+                )
+            })
+            .collect();
         println!(
-            "{t:3} {:6.2}/{:6.2}  {}  low {:6.3} last {foot}",
+            "{t:3} {:6.2}/{:6.2}  {}  low {:6.3} last {foot} | {}",
             outcome.reward,
             row[2],
             cells.join("  "),
-            env.lowest_point_z()
+            env.lowest_point_z(),
+            contacts.join(" | ")
         );
 
         if outcome.terminated {

@@ -365,6 +365,48 @@ fn contact_flags_reach_the_observation_one_step_late() {
     panic!("the foot never touched the floor");
 }
 
+/// PyBullet's contact flag against the end-of-step height of a link's lowest point: over 12
+/// episodes of 300 random-action steps of HalfCheetahBulletEnv-v0 (all six contact links), it is
+/// set for 99.7% of links at 0-1 mm, 88.9% at 4-5 mm, 47.6% at 6-7 mm, 5.2% at 9-10 mm and
+/// 0.3% at 12-13 mm (none higher). Ours follows the same curve: a flag taken from a manifold a
+/// control step old (the pose before the step) is set for 94% at 0-4 mm and 32% at 12-16 mm.
+#[test]
+fn contact_flags_follow_the_end_of_step_height_as_in_pybullet() {
+    use rand::{Rng, SeedableRng};
+    let mut env = halfcheetah();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    // (height bin in mm, flagged count, count)
+    let mut bins: Vec<([f32; 2], u32, u32)> = [[-50.0, 1.0], [4.0, 5.0], [9.0, 10.0], [12.0, 50.0]]
+        .into_iter()
+        .map(|b| (b, 0, 0))
+        .collect();
+    for episode in 0..5 {
+        let mut obs = reset(&mut env, 100 + episode);
+        for _ in 0..300 {
+            let action: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            env.step(&action, &mut obs);
+            for (&z, &flag) in env.contact_link_heights().iter().zip(env.contacts()) {
+                let mm = z * 1000.0;
+                for (range, flagged, count) in &mut bins {
+                    if mm >= range[0] && mm < range[1] {
+                        *count += 1;
+                        *flagged += flag as u32;
+                    }
+                }
+            }
+        }
+    }
+    let share = |i: usize| {
+        let (range, flagged, count) = bins[i];
+        assert!(count >= 50, "too few samples at {range:?} mm: {count}");
+        f64::from(flagged) / f64::from(count)
+    };
+    assert!(share(0) >= 0.99, "touching or below 1 mm: {}", share(0));
+    assert!(share(1) >= 0.8, "4-5 mm: {}", share(1));
+    assert!(share(2) <= 0.1, "9-10 mm: {}", share(2));
+    assert!(share(3) <= 0.01, "12 mm and above: {}", share(3));
+}
+
 /// Runs a zero-action episode; returns (return, length, terminated).
 fn zero_action_episode(build: Build, seed: u64) -> (f64, u32, bool) {
     let mut env = make(build().spec().name).unwrap();

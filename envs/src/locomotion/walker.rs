@@ -32,9 +32,12 @@ pub const GROUND_FRICTION: f32 = 0.8;
 pub const LINK_DRAG: f32 = 0.04;
 /// Observations are clipped to ±5 (spec §1.6 item 7).
 pub const OBS_CLIP: f32 = 5.0;
-/// A foot counts as touching when a contact point lies within this distance of the floor
-/// (pybullet counted points from −8 mm to +9 mm apart; spec §1.7 item 6, rapier notes §5).
-pub const CONTACT_DISTANCE: f32 = 0.01;
+/// A link counts as touching the floor when its lowest point, at the end of the step, is at most
+/// this high above it (spec §1.7 item 6). PyBullet's flag is a contact point in the manifold of
+/// its last substep; against the end-of-step height it is set for 99.7% of links at 0-1 mm, 47.6%
+/// at 6-7 mm and 5% at 9-10 mm (HalfCheetah, random actions: docs/ENVIRONMENTS.md). Rapier's
+/// manifold is a whole control step old, so the flag is taken from the geometry instead.
+pub const CONTACT_HEIGHT: f32 = 0.0065;
 /// Reset noise on every actuated joint: U(−0.1, 0.1) rad, zero velocity (spec §1.5).
 pub const RESET_NOISE: f32 = 0.1;
 /// Joint-limit violations shallower than this are pushed back into the range; deeper ones are
@@ -268,6 +271,45 @@ impl Walker {
         &self.feet_contact
     }
 
+    /// The height above the floor of each contact link's lowest point (negative: sunk into it),
+    /// in observation order, from the colliders' current poses.
+    pub fn contact_link_heights(&self) -> Vec<f32> {
+        self.contact_colliders
+            .iter()
+            .map(|&c| self.world.colliders[c].compute_aabb().mins.z)
+            .collect()
+    }
+
+    /// Every contact point between a contact link and the floor after the last step, for
+    /// diagnostics: `(contact index, world point, distance, normal force, friction force)`,
+    /// the forces being the last substep's impulses over its length (N).
+    pub fn contact_points(&self) -> Vec<(usize, [f32; 3], f32, f32, f32)> {
+        let substep_dt = CONTROL_DT / self.robot.substeps as f32;
+        let mut out = Vec::new();
+        for (index, &collider) in self.contact_colliders.iter().enumerate() {
+            let Some(pair) = self.world.narrow_phase.contact_pair(collider, self.ground) else {
+                continue;
+            };
+            let pose = self.world.colliders[collider].position();
+            let flip = pair.collider1 != collider;
+            for m in pair.manifolds() {
+                for p in &m.points {
+                    let local = if flip { p.local_p2 } else { p.local_p1 };
+                    let w = pose * local;
+                    let t = p.data.tangent_impulse;
+                    out.push((
+                        index,
+                        [w.x, w.y, w.z],
+                        p.dist,
+                        p.data.impulse / substep_dt,
+                        t.norm() / substep_dt,
+                    ));
+                }
+            }
+        }
+        out
+    }
+
     /// Total simulated robot mass, kg.
     pub fn total_mass(&self) -> f32 {
         self.links
@@ -441,19 +483,11 @@ impl Walker {
         }
     }
 
-    /// Refreshes the contact flags from the narrow phase (spec §1.7 item 6).
+    /// Refreshes the contact flags from the links' end-of-step poses (`CONTACT_HEIGHT`).
     fn update_contacts(&mut self) {
-        let narrow_phase = &self.world.narrow_phase;
         for (flag, &collider) in self.feet_contact.iter_mut().zip(&self.contact_colliders) {
-            let touching = narrow_phase
-                .contact_pair(collider, self.ground)
-                .is_some_and(|pair| {
-                    pair.manifolds()
-                        .iter()
-                        .flat_map(|m| &m.points)
-                        .any(|p| p.dist <= CONTACT_DISTANCE)
-                });
-            *flag = if touching { 1.0 } else { 0.0 };
+            let lowest = self.world.colliders[collider].compute_aabb().mins.z;
+            *flag = if lowest <= CONTACT_HEIGHT { 1.0 } else { 0.0 };
         }
     }
 }
