@@ -53,10 +53,10 @@ fn random_rollout(name: &str, max_height: f32, max_speed: f32) {
                 Primitive::Capsule { a, b, radius } => (a[2].min(b[2]), radius),
                 Primitive::Sphere { center, radius } => (center[2], radius),
             };
-            // Rapier's soft contacts let a hard impact sink a link by up to ~9 cm (the ant's
-            // torso, docs/ENVIRONMENTS.md), never through the floor.
+            // Contacts are predicted a control step ahead (`PREDICTION_DISTANCE`), so even a
+            // hard impact sinks a link by no more than a few cm (PyBullet's: 8 mm).
             assert!(
-                lowest - radius > -0.12,
+                lowest - radius > -0.03,
                 "{name} step {step}: a link sank {} m into the floor",
                 radius - lowest
             );

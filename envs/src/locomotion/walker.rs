@@ -52,6 +52,13 @@ const PYBULLET_SUBSTEP: f32 = CONTROL_DT / 4.0;
 /// there, and no joint gives more than 0.1 rad in `deep_violations_are_held_under_load`, at
 /// 3-15 % fewer env steps/s (docs/ENVIRONMENTS.md).
 pub const PGS_ITERATIONS: usize = 2;
+/// How far apart a link and the floor get a (speculative) contact, m. Rapier finds contacts once
+/// per control step, before its substeps, so this must cover a control step's travel: at
+/// rapier's default of 0.02 m a link falling faster than 1.2 m/s reached the floor unseen and
+/// sank up to 5 cm into it before the contact pushed it out (0.3 % of random steps more than
+/// 2 cm deep, hopper and cheetah). 0.1 m covers 6 m/s; PyBullet, which detects every 4.1 ms
+/// substep, lets no link sink more than 8 mm.
+pub const PREDICTION_DISTANCE: f32 = 0.1;
 
 /// Every container rapier steps, cloned as a whole to reset (rapier notes §7).
 #[derive(Clone)]
@@ -145,6 +152,7 @@ impl Walker {
             dt: CONTROL_DT,
             num_solver_iterations: robot.substeps,
             num_internal_pgs_iterations: PGS_ITERATIONS,
+            normalized_prediction_distance: PREDICTION_DISTANCE,
             ..IntegrationParameters::default()
         };
 
