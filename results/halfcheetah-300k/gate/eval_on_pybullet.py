@@ -10,10 +10,14 @@ mean forward distance per episode (torso x at the end minus at the start).
 
     python eval_on_pybullet.py POLICY.pt [TRACE.csv]
 
+The env is HalfCheetahBulletEnv-v0 unless BULLET_ENV names another (AntBulletEnv-v0: our `ant`
+has PyBullet's layout too).
+
 The optional TRACE gets the first episode in `selftransfer eval --trace`'s layout (episode, t,
 reward, observation before the step, action).
 """
 import json
+import os
 import sys
 
 import gymnasium as gym
@@ -24,7 +28,8 @@ import torch
 torch.set_num_threads(1)
 module = torch.jit.load(sys.argv[1])
 trace = open(sys.argv[2], "w") if len(sys.argv) > 2 else None
-env = gym.make("HalfCheetahBulletEnv-v0")
+env_id = os.environ.get("BULLET_ENV", "HalfCheetahBulletEnv-v0")
+env = gym.make(env_id)
 returns, lengths, distances = [], [], []
 for episode in range(10):
     obs, _ = env.reset(seed=100 + episode)
@@ -47,7 +52,7 @@ for episode in range(10):
     returns.append(float(total))
     lengths.append(n)
     distances.append(float(robot.body_xyz[0] - x0))
-print(json.dumps({"policy": sys.argv[1], "env": "HalfCheetahBulletEnv-v0",
+print(json.dumps({"policy": sys.argv[1], "env": env_id,
                   "evaluator": "TorchScript tanh(mean)", "seeds": "100..109",
                   "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
                   "mean_distance_m": float(np.mean(distances)),

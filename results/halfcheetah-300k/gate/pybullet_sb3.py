@@ -1,7 +1,7 @@
 """The gate's reference run: Stable-Baselines3's SAC with its default hyperparameters (what our
 `--preset sb3` copies: lr 3e-4, buffer 1e6, batch 256, learning_starts 100, tau 0.005,
 gamma 0.99, train_freq 1, gradient_steps 1, [256, 256]) on PyBullet's own
-HalfCheetahBulletEnv-v0, one torch thread. Writes <out>/monitor.csv (one row per episode),
+HalfCheetahBulletEnv-v0 (or the Bullet env `--env` names), one torch thread. Writes <out>/monitor.csv (one row per episode),
 <out>/model.zip and <out>/eval.json (10 deterministic episodes from reset seeds 100..109, SB3's
 own predict()).
 
@@ -23,18 +23,19 @@ p = argparse.ArgumentParser()
 p.add_argument("--seed", type=int, default=0)
 p.add_argument("--steps", type=int, default=100_000)
 p.add_argument("--out", required=True)
+p.add_argument("--env", default="HalfCheetahBulletEnv-v0")
 args = p.parse_args()
 torch.set_num_threads(1)
 os.makedirs(args.out, exist_ok=True)
 
-env = Monitor(gym.make("HalfCheetahBulletEnv-v0"), os.path.join(args.out, "monitor.csv"))
+env = Monitor(gym.make(args.env), os.path.join(args.out, "monitor.csv"))
 model = SAC("MlpPolicy", env, seed=args.seed, verbose=0, device="cpu")  # SB3's defaults
 start = time.time()
 model.learn(total_timesteps=args.steps)
 train_s = time.time() - start
 model.save(os.path.join(args.out, "model.zip"))
 
-eval_env = gym.make("HalfCheetahBulletEnv-v0")
+eval_env = gym.make(args.env)
 returns, lengths = [], []
 for episode in range(10):
     obs, _ = eval_env.reset(seed=100 + episode)
@@ -46,7 +47,7 @@ for episode in range(10):
     returns.append(float(total))
     lengths.append(n)
 result = {"policy": "SB3 SAC defaults, PyBullet, seed %d, %d steps" % (args.seed, args.steps),
-          "env": "HalfCheetahBulletEnv-v0", "evaluator": "SB3 predict(deterministic=True)",
+          "env": args.env, "evaluator": "SB3 predict(deterministic=True)",
           "seeds": "100..109", "mean_return": float(np.mean(returns)),
           "std_return": float(np.std(returns)), "returns": returns, "lengths": lengths,
           "train_wall_s": train_s}
