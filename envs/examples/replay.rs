@@ -89,12 +89,15 @@ fn main() -> Result<(), Box<dyn Error>> {
         let contacts: Vec<String> = env
             .contact_points()
             .iter()
-            .map(|(i, p, dist, normal, friction)| {
+            .map(|c| {
                 format!(
-                    "c{i}@({:.3},{:.3}) d {:.1}mm N {normal:.0} f {friction:.0}",
-                    p[0],
-                    p[2],
-                    dist * 1000.0
+                    "c{}@({:.3},{:.3}) d {:.1}mm N {:.0} f {:.0}",
+                    c.link,
+                    c.point[0],
+                    c.point[2],
+                    c.distance * 1000.0,
+                    c.normal_force,
+                    c.friction_force
                 )
             })
             .collect();

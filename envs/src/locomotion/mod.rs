@@ -16,7 +16,7 @@ pub use ant::ant;
 pub use halfcheetah::halfcheetah;
 pub use hopper::hopper;
 pub use reward::{RewardTerms, electricity_cost, joints_at_limit_cost, potential};
-pub use walker::{CONTROL_DT, GRAVITY, Walker};
+pub use walker::{CONTROL_DT, ContactPoint, GRAVITY, Walker};
 pub use walker2d::walker2d;
 
 /// Every task's time limit (spec §1.1).

@@ -54,8 +54,8 @@ const PYBULLET_SUBSTEP: f32 = CONTROL_DT / 4.0;
 pub const PGS_ITERATIONS: usize = 2;
 /// How far apart a link and the floor get a (speculative) contact, m. Rapier finds contacts once
 /// per control step, before its substeps, so this must cover a control step's travel: at
-/// rapier's default of 0.02 m a link falling faster than 1.2 m/s reached the floor unseen and
-/// sank up to 5 cm into it before the contact pushed it out (0.3 % of random steps more than
+/// rapier's default of 0.02 m a link falling faster than 1.2 m/s reaches the floor unseen and
+/// sinks up to 5 cm into it before the contact pushes it out (0.3 % of random steps more than
 /// 2 cm deep, hopper and cheetah). 0.1 m covers 6 m/s; PyBullet, which detects every 4.1 ms
 /// substep, lets no link sink more than 8 mm.
 pub const PREDICTION_DISTANCE: f32 = 0.1;
@@ -127,6 +127,21 @@ pub struct Walker {
     potential: f64,
     last_terms: RewardTerms,
     rng: ChaCha8Rng,
+}
+
+/// One contact point between a contact link and the floor (`Walker::contact_points`).
+#[derive(Clone, Copy, Debug)]
+pub struct ContactPoint {
+    /// The link's index in the observation's contact block.
+    pub link: usize,
+    /// World position on the link, m.
+    pub point: [f32; 3],
+    /// Signed distance to the floor as rapier's narrow phase last computed it (before the
+    /// step), m.
+    pub distance: f32,
+    /// The last substep's normal and friction impulses over its length, N.
+    pub normal_force: f32,
+    pub friction_force: f32,
 }
 
 /// The torso state that the observation and the reward are computed from.
@@ -260,7 +275,7 @@ impl Walker {
         self.links
             .iter()
             .flat_map(|l| self.world.bodies[l.handle].colliders())
-            .map(|&c| self.world.colliders[c].compute_aabb().mins.z)
+            .map(|&c| height_above_floor(&self.world.colliders[c]))
             .fold(f32::INFINITY, f32::min)
     }
 
@@ -284,14 +299,13 @@ impl Walker {
     pub fn contact_link_heights(&self) -> Vec<f32> {
         self.contact_colliders
             .iter()
-            .map(|&c| self.world.colliders[c].compute_aabb().mins.z)
+            .map(|&c| height_above_floor(&self.world.colliders[c]))
             .collect()
     }
 
     /// Every contact point between a contact link and the floor after the last step, for
-    /// diagnostics: `(contact index, world point, distance, normal force, friction force)`,
-    /// the forces being the last substep's impulses over its length (N).
-    pub fn contact_points(&self) -> Vec<(usize, [f32; 3], f32, f32, f32)> {
+    /// diagnostics.
+    pub fn contact_points(&self) -> Vec<ContactPoint> {
         let substep_dt = CONTROL_DT / self.robot.substeps as f32;
         let mut out = Vec::new();
         for (index, &collider) in self.contact_colliders.iter().enumerate() {
@@ -305,13 +319,13 @@ impl Walker {
                     let local = if flip { p.local_p2 } else { p.local_p1 };
                     let w = pose * local;
                     let t = p.data.tangent_impulse;
-                    out.push((
-                        index,
-                        [w.x, w.y, w.z],
-                        p.dist,
-                        p.data.impulse / substep_dt,
-                        t.norm() / substep_dt,
-                    ));
+                    out.push(ContactPoint {
+                        link: index,
+                        point: [w.x, w.y, w.z],
+                        distance: p.dist,
+                        normal_force: p.data.impulse / substep_dt,
+                        friction_force: t.norm() / substep_dt,
+                    });
                 }
             }
         }
@@ -494,10 +508,16 @@ impl Walker {
     /// Refreshes the contact flags from the links' end-of-step poses (`CONTACT_HEIGHT`).
     fn update_contacts(&mut self) {
         for (flag, &collider) in self.feet_contact.iter_mut().zip(&self.contact_colliders) {
-            let lowest = self.world.colliders[collider].compute_aabb().mins.z;
+            let lowest = height_above_floor(&self.world.colliders[collider]);
             *flag = if lowest <= CONTACT_HEIGHT { 1.0 } else { 0.0 };
         }
     }
+}
+
+/// The height of a collider's lowest point above the floor (z = 0; negative: sunk into it): the
+/// bottom of its bounding box, exact for the capsules and spheres the robots are made of.
+fn height_above_floor(collider: &Collider) -> f32 {
+    collider.compute_aabb().mins.z
 }
 
 /// The limits that hold a joint at angle `q`, given its `range` and the limits `held` before.
