@@ -21,6 +21,11 @@ pub struct Args {
     /// The method the gains are measured against (experiments).
     #[arg(long, default_value = "sac")]
     baseline: String,
+    /// A comparison of the evaluation report, TREATMENT:CONTROL (a method's label or folder
+    /// name, e.g. `st-pi_I20_N4096:sac`), paired by seed; repeat it for several, which are
+    /// Holm-corrected together (default: every method against --baseline).
+    #[arg(long = "compare", value_name = "TREATMENT:CONTROL")]
+    comparisons: Vec<figures::Comparison>,
     /// Also plot an experiment's unfinished runs (by default only finished runs count).
     #[arg(long)]
     include_unfinished: bool,
@@ -42,6 +47,7 @@ pub fn run(a: Args) -> Result<()> {
             window: a.window,
             baseline: a.baseline,
             include_unfinished: a.include_unfinished,
+            comparisons: a.comparisons,
         };
         let written = figures::run(dir, &opts)?;
         print!("{}", written.summary_markdown);

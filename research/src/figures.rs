@@ -9,6 +9,10 @@
 //!   which reads better where episode lengths change by orders of magnitude (Hopper's falls).
 //! - `summary.md` / `summary.csv`: final return, area under the curve, and the gain over the
 //!   baseline of both, with 95% Welch intervals and p-values.
+//! - Where the runs evaluate themselves ([`crate::evaluation`]): Figure 4 (`figure4.png`/`.svg`,
+//!   the learner's own evaluation against steps), `evaluation.md` (scores, the comparisons
+//!   paired by seed with Holm-corrected p-values, the intersection diagnostics) and its CSVs
+//!   (`evaluation_scores.csv`, `evaluation_comparisons.csv`, `evaluation_diagnostics.csv`).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -16,6 +20,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
+use crate::evaluation;
+pub use crate::evaluation::Comparison;
 use crate::stats::{Welch, mean_ci95, welch};
 use selftransfer_render::chart::{Band, Panel, figure};
 
@@ -33,6 +39,8 @@ pub struct PlotOptions {
     pub baseline: String,
     /// Also plot runs that have not finished (by default only finished ones count).
     pub include_unfinished: bool,
+    /// The evaluation report's comparisons (empty: every method against `baseline`).
+    pub comparisons: Vec<Comparison>,
 }
 
 /// What `plot` wrote.
@@ -78,10 +86,52 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
     }
     let mut files = report.draw_figures(&manifest.name, opts)?;
     files.extend(report.write_tables(&opts.out)?);
+    let mut summary_markdown = report.md;
+    if let Some(eval) = evaluation::report(
+        dir,
+        &manifest,
+        &opts.comparisons,
+        &opts.baseline,
+        opts.include_unfinished,
+    )? {
+        files.extend(write_evaluation(&manifest.name, &eval, &opts.out)?);
+        summary_markdown.push('\n');
+        summary_markdown.push_str(&eval.markdown);
+    }
     Ok(Written {
         files,
-        summary_markdown: report.md,
+        summary_markdown,
     })
+}
+
+/// Figure 4 and the evaluation report's tables.
+fn write_evaluation(
+    name: &str,
+    eval: &evaluation::EvaluationReport,
+    out: &Path,
+) -> Result<Vec<PathBuf>> {
+    let stem = out.join("figure4");
+    figure(
+        &stem,
+        &format!("{name}: the learner's own evaluation"),
+        &format!(
+            "Mean return of the deterministic evaluations (the learner's mean action, no advisor, fixed seeds) across seeds, at the step each was due; shaded: 95% Student-t interval. A run's score is the mean of its last {} evaluations.",
+            evaluation::SCORE_EVALUATIONS
+        ),
+        &eval.figure4,
+    )?;
+    let mut files = vec![stem.with_extension("png"), stem.with_extension("svg")];
+    for (file, text) in [
+        ("evaluation.md", &eval.markdown),
+        ("evaluation_scores.csv", &eval.scores_csv),
+        ("evaluation_comparisons.csv", &eval.comparisons_csv),
+        ("evaluation_diagnostics.csv", &eval.diagnostics_csv),
+    ] {
+        let path = out.join(file);
+        selftransfer_policy::io::write_atomic(&path, text.as_bytes())?;
+        files.push(path);
+    }
+    Ok(files)
 }
 
 /// The method the gains are against, with its per-seed final returns and AUCs (empty where

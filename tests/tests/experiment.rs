@@ -13,7 +13,7 @@ envs = ["pendulum"]
 seeds = [0, 1]
 steps = 600
 threads = 1
-args = { checkpoint-every-steps = 200, hidden = [32, 32] }
+args = { checkpoint-every-steps = 200, hidden = [32, 32], eval-every-steps = 200, eval-episodes = 1 }
 
 [[method]]
 method = "sac"
@@ -147,6 +147,12 @@ fn a_grid_runs_resumes_and_plots() {
         1 + 3,
         "3 episodes, none twice:\n{rows}"
     );
+    let evals = std::fs::read_to_string(sac0.join("evaluations.csv")).unwrap();
+    assert_eq!(
+        evals.lines().count(),
+        1 + 3,
+        "evaluations at 200, 400 and 600, none twice:\n{evals}"
+    );
 
     // The figures and the summary table.
     let out_s = out.to_str().unwrap();
@@ -178,6 +184,42 @@ fn a_grid_runs_resumes_and_plots() {
     }
     let csv = std::fs::read_to_string(out.join("figures/summary.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
+
+    // The evaluation report: scores from the last three evaluations (dpd's two learners have
+    // two each, so no score), each method against the baseline, paired by seed.
+    for row in [
+        "| pendulum | sac | 2 |",
+        "| pendulum | st-ppr I=1 psi=0.5 | 2 |",
+        "| pendulum | st-ppr I=1 psi=0.5 | sac | 2 |",
+        "| pendulum | dpd | sac | 0 |",
+    ] {
+        assert!(table.contains(row), "{row} in\n{table}");
+    }
+    for f in ["figure4.png", "figure4.svg", "evaluation.md"] {
+        assert!(out.join("figures").join(f).is_file(), "{f}");
+    }
+    let scores = std::fs::read_to_string(out.join("figures/evaluation_scores.csv")).unwrap();
+    assert_eq!(scores.lines().count(), 1 + 4, "{scores}");
+    // An explicit comparison by folder name; a name that is no method is refused.
+    let figures2 = tmp.path().join("figures2");
+    let named = run_ok(&[
+        "plot",
+        out_s,
+        "--out",
+        figures2.to_str().unwrap(),
+        "--compare",
+        "sac:st-ppr_I1_psi0.5",
+    ]);
+    let named = String::from_utf8(named.stdout).unwrap();
+    assert!(
+        named.contains("| pendulum | sac | st-ppr I=1 psi=0.5 | 2 |"),
+        "{named}"
+    );
+    assert!(!named.contains("| pendulum | dpd | sac |"), "{named}");
+    let refused = run(&["plot", out_s, "--compare", "st-pi:sac"]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("no method of the experiment"), "{err}");
 
     // A spec whose runs differ from what the folder holds is refused, nothing is touched.
     std::fs::write(

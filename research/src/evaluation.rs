@@ -1,0 +1,631 @@
+//! The primary measure of the pre-registered experiments (results/halfcheetah-300k/PLAN.md),
+//! from each run's `evaluations.csv` (the learner's own mean action, no advisor, at fixed
+//! seeds) and, for the intersection diagnostics, its `metrics.csv`.
+//!
+//! - A run's **score** is the mean return of its last [`SCORE_EVALUATIONS`] evaluations.
+//! - Each **comparison** `treatment:control` pairs the two methods' runs by seed and gives the
+//!   mean difference of the scores with three intervals and tests: a paired bootstrap 95%
+//!   interval ([`BOOTSTRAP_RESAMPLES`] resamples), Welch's t on the two sets of scores, and the
+//!   paired t. The p-values of all the report's comparisons (every environment) form one
+//!   family, Holm-corrected, reported beside the raw ones, with the effect the design detects.
+//! - **Figure 4**: the mean evaluation return against environment steps, 95% bands.
+//! - The **diagnostics** of the advised steps after the switch: advisor share, mean accepted
+//!   index and argmax share (docs/ALGORITHMS.md), per run, then across seeds.
+//!
+//! Dual Policy Distillation's two learners each evaluate (`learner-k/evaluations.csv`); its
+//! evaluation is the mean of the two learners' at each evaluation.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::str::FromStr;
+
+use anyhow::{Result, bail};
+
+use crate::experiment::Manifest;
+use crate::stats::{
+    bootstrap_mean_ci95, holm, mean_ci95, paired_detectable_effect, paired_t, welch,
+};
+use selftransfer_learner::files::{EpisodeRow, EvaluationRow, read_rows};
+use selftransfer_render::chart::{Band, Panel};
+
+/// Evaluations averaged for a run's score (the PLAN's "last three": 250k, 275k and 300k).
+pub const SCORE_EVALUATIONS: usize = 3;
+/// Resamples of the paired bootstrap.
+pub const BOOTSTRAP_RESAMPLES: usize = 10_000;
+/// The bootstrap's seed, fixed so that a table is reproducible.
+const BOOTSTRAP_SEED: u64 = 0;
+/// The family-wise level and the power of the detectable-effect column.
+const ALPHA: f64 = 0.05;
+const POWER: f64 = 0.8;
+
+/// `TREATMENT:CONTROL`: each a method's label (as in the figures) or its folder name (the
+/// run id's middle part, e.g. `st-pi_I20_N4096`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Comparison {
+    pub treatment: String,
+    pub control: String,
+}
+
+impl FromStr for Comparison {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s.split_once(':') {
+            Some((t, c)) if !t.trim().is_empty() && !c.trim().is_empty() => Ok(Comparison {
+                treatment: t.trim().into(),
+                control: c.trim().into(),
+            }),
+            _ => Err(format!("{s:?} is not TREATMENT:CONTROL")),
+        }
+    }
+}
+
+/// One run's evaluations and episodes.
+struct EvalRun {
+    seed: u64,
+    /// Mean return of each evaluation, in order, and the step it was due at.
+    returns: Vec<f64>,
+    due_steps: Vec<u64>,
+    episodes: Vec<EpisodeRow>,
+}
+
+impl EvalRun {
+    fn score(&self) -> Option<f64> {
+        (self.returns.len() >= SCORE_EVALUATIONS).then(|| {
+            let tail = &self.returns[self.returns.len() - SCORE_EVALUATIONS..];
+            tail.iter().sum::<f64>() / tail.len() as f64
+        })
+    }
+}
+
+/// One method on one environment.
+struct Method {
+    label: String,
+    folder: String,
+    color: usize,
+    runs: Vec<EvalRun>,
+}
+
+impl Method {
+    fn answers_to(&self, name: &str) -> bool {
+        self.label == name || self.folder == name
+    }
+
+    /// Per seed, the run's score (runs with too few evaluations have none).
+    fn scores(&self) -> BTreeMap<u64, f64> {
+        self.runs
+            .iter()
+            .filter_map(|r| r.score().map(|s| (r.seed, s)))
+            .collect()
+    }
+}
+
+/// What the evaluation report found: its tables, Figure 4's panels, and whether any run had
+/// evaluations at all.
+pub struct EvaluationReport {
+    pub markdown: String,
+    pub scores_csv: String,
+    pub comparisons_csv: String,
+    pub diagnostics_csv: String,
+    pub figure4: Vec<Panel>,
+}
+
+/// The evaluation report of an experiment folder, or `None` when no run has evaluations.
+/// `comparisons` empty: every method against `baseline`.
+pub fn report(
+    dir: &Path,
+    manifest: &Manifest,
+    comparisons: &[Comparison],
+    baseline: &str,
+    include_unfinished: bool,
+) -> Result<Option<EvaluationReport>> {
+    let envs = load(dir, manifest, include_unfinished)?;
+    if envs.values().all(|ms| {
+        ms.iter()
+            .all(|m| m.runs.iter().all(|r| r.returns.is_empty()))
+    }) {
+        return Ok(None);
+    }
+    let pairs = comparison_pairs(manifest, &envs, comparisons, baseline)?;
+    let mut md = format!(
+        "# {}: the learner's own evaluation\n\nScore of a run: the mean return of its last {SCORE_EVALUATIONS} deterministic evaluations (evaluations.csv: the learner's mean action, no advisor, at fixed seeds; dpd: the mean of its two learners'). ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | score | per seed |\n|---|---|---|---|---|\n",
+        manifest.name
+    );
+    let mut scores_csv = String::from("env,method,seed,score\n");
+    let mut figure4 = Vec::new();
+    for (env, methods) in &envs {
+        for m in methods {
+            let scores = m.scores();
+            let values: Vec<f64> = scores.values().copied().collect();
+            let (mean, half) = mean_ci95(&values);
+            let per_seed: Vec<String> =
+                scores.iter().map(|(s, v)| format!("{s}: {v:.1}")).collect();
+            writeln!(
+                md,
+                "| {env} | {} | {} | {} | {} |",
+                m.label,
+                values.len(),
+                ci(mean, half),
+                per_seed.join(", ")
+            )?;
+            for (s, v) in &scores {
+                writeln!(scores_csv, "{env},{},{s},{v}", m.label)?;
+            }
+        }
+        figure4.push(evaluation_panel(env, methods));
+    }
+    let comparisons_csv = write_comparisons(&mut md, &envs, &pairs)?;
+    let diagnostics_csv = write_diagnostics(&mut md, &envs)?;
+    Ok(Some(EvaluationReport {
+        markdown: md,
+        scores_csv,
+        comparisons_csv,
+        diagnostics_csv,
+        figure4,
+    }))
+}
+
+fn ci(mean: f64, half: f64) -> String {
+    if half.is_finite() {
+        format!("{mean:.1} ± {half:.1}")
+    } else if mean.is_finite() {
+        format!("{mean:.1}")
+    } else {
+        "".into()
+    }
+}
+
+fn p(x: f64) -> String {
+    if x.is_nan() {
+        "".into()
+    } else {
+        format!("{x:.3}")
+    }
+}
+
+/// Per environment, the methods (in the manifest's order) with their runs' evaluations.
+fn load(
+    dir: &Path,
+    manifest: &Manifest,
+    include_unfinished: bool,
+) -> Result<BTreeMap<String, Vec<Method>>> {
+    let mut labels: Vec<&str> = Vec::new();
+    let mut envs: BTreeMap<String, Vec<Method>> = BTreeMap::new();
+    for r in &manifest.runs {
+        if !labels.contains(&r.run.label.as_str()) {
+            labels.push(&r.run.label);
+        }
+        let run_dir = dir.join(&r.run.id);
+        if !(include_unfinished || run_dir.join("summary.json").is_file()) {
+            continue;
+        }
+        let Some((returns, due_steps)) = read_evaluations(&run_dir, r.run.config.eval_every_steps)?
+        else {
+            continue;
+        };
+        let metrics = run_dir.join("metrics.csv");
+        let episodes = if metrics.is_file() {
+            read_rows(&metrics)?
+        } else {
+            Vec::new()
+        };
+        let methods = envs.entry(r.run.env.clone()).or_default();
+        let folder = r.run.id.split('/').nth(1).unwrap_or_default().to_owned();
+        let color = labels
+            .iter()
+            .position(|l| *l == r.run.label)
+            .expect("label listed");
+        let method = match methods.iter().position(|m| m.label == r.run.label) {
+            Some(i) => &mut methods[i],
+            None => {
+                methods.push(Method {
+                    label: r.run.label.clone(),
+                    folder,
+                    color,
+                    runs: Vec::new(),
+                });
+                methods.last_mut().expect("just pushed")
+            }
+        };
+        method.runs.push(EvalRun {
+            seed: r.run.seed,
+            returns,
+            due_steps,
+            episodes,
+        });
+    }
+    Ok(envs)
+}
+
+/// A run's evaluation returns and the step each was due at (the k-th at k x `every`, the last
+/// at the step it ran, the run's end); for two learners (dpd), the mean of theirs, as far as
+/// both reach. `None` without an evaluations file.
+fn read_evaluations(run_dir: &Path, every: u64) -> Result<Option<(Vec<f64>, Vec<u64>)>> {
+    let own = run_dir.join("evaluations.csv");
+    let files: Vec<_> = if own.is_file() {
+        vec![own]
+    } else {
+        (0..2)
+            .map(|k| run_dir.join(format!("learner-{k}/evaluations.csv")))
+            .filter(|f| f.is_file())
+            .collect()
+    };
+    if files.is_empty() {
+        return Ok(None);
+    }
+    let per_file: Vec<Vec<EvaluationRow>> =
+        files.iter().map(|f| read_rows(f)).collect::<Result<_>>()?;
+    let n = per_file.iter().map(Vec::len).min().unwrap_or(0);
+    let returns = (0..n)
+        .map(|i| per_file.iter().map(|rows| rows[i].mean_return).sum::<f64>() / files.len() as f64)
+        .collect();
+    let first = &per_file[0];
+    let due_steps = (0..n)
+        .map(|i| match every {
+            0 => first[i].step,
+            e => ((i as u64 + 1) * e).min(first[i].step),
+        })
+        .collect();
+    Ok(Some((returns, due_steps)))
+}
+
+/// Figure 4's panel of one environment: per method, the mean evaluation return across seeds at
+/// each evaluation that every seed reached, with its 95% interval.
+fn evaluation_panel(env: &str, methods: &[Method]) -> Panel {
+    let mut bands = Vec::new();
+    for m in methods {
+        let common = m.runs.iter().map(|r| r.returns.len()).min().unwrap_or(0);
+        if common == 0 {
+            continue;
+        }
+        let (mean, half_width): (Vec<f64>, Vec<f64>) = (0..common)
+            .map(|i| mean_ci95(&m.runs.iter().map(|r| r.returns[i]).collect::<Vec<_>>()))
+            .unzip();
+        let steps = &m.runs[0].due_steps;
+        let x0 = steps[0] as f64;
+        let dx = if common > 1 {
+            (steps[1] - steps[0]) as f64
+        } else {
+            1.0
+        };
+        bands.push(Band {
+            label: m.label.clone(),
+            color: m.color,
+            x0,
+            dx,
+            mean,
+            half_width,
+            seeds: m.runs.len(),
+        });
+    }
+    Panel {
+        title: format!("{env}: the learner's own evaluation"),
+        x_desc: "environment steps".into(),
+        y_desc: "mean evaluation return".into(),
+        bands,
+        markers: Vec::new(),
+        zero_line: false,
+    }
+}
+
+/// The comparisons to make, as (env, treatment index, control index), where both methods have
+/// evaluated runs.
+fn comparison_pairs(
+    manifest: &Manifest,
+    envs: &BTreeMap<String, Vec<Method>>,
+    comparisons: &[Comparison],
+    baseline: &str,
+) -> Result<Vec<(String, usize, usize)>> {
+    let mut pairs = Vec::new();
+    for (env, methods) in envs {
+        let find = |name: &str| methods.iter().position(|m| m.answers_to(name));
+        if comparisons.is_empty()
+            && let Some(c) = find(baseline)
+        {
+            pairs.extend(
+                (0..methods.len())
+                    .filter(|&t| t != c)
+                    .map(|t| (env.clone(), t, c)),
+            );
+        }
+        for cmp in comparisons {
+            if let (Some(t), Some(c)) = (find(&cmp.treatment), find(&cmp.control)) {
+                pairs.push((env.clone(), t, c));
+            }
+        }
+    }
+    // A name that is no method of the experiment is a mistake; one whose runs have not
+    // evaluated yet just has no row.
+    for cmp in comparisons {
+        for name in [&cmp.treatment, &cmp.control] {
+            let known = manifest
+                .runs
+                .iter()
+                .any(|r| r.run.label == *name || r.run.id.split('/').nth(1) == Some(name.as_str()));
+            if !known {
+                bail!("--compare names {name:?}, which is no method of the experiment");
+            }
+        }
+    }
+    Ok(pairs)
+}
+
+/// One comparison's numbers before the correction.
+struct Tested {
+    pairs: usize,
+    diff: f64,
+    boot: (f64, f64),
+    welch_half: f64,
+    welch_p: f64,
+    paired_half: f64,
+    paired_p: f64,
+    detectable: f64,
+}
+
+/// The comparisons' table (markdown and CSV), Holm-corrected as one family.
+fn write_comparisons(
+    md: &mut String,
+    envs: &BTreeMap<String, Vec<Method>>,
+    pairs: &[(String, usize, usize)],
+) -> Result<String> {
+    let mut csv = String::from(
+        "env,treatment,control,pairs,diff,bootstrap_lo,bootstrap_hi,welch_ci95,welch_p,welch_p_holm,paired_ci95,paired_p,paired_p_holm,detectable_diff\n",
+    );
+    if pairs.is_empty() {
+        return Ok(csv);
+    }
+    let tested: Vec<Tested> = pairs
+        .iter()
+        .map(|(env, t, c)| {
+            let (st, sc) = (envs[env][*t].scores(), envs[env][*c].scores());
+            let (a, b): (Vec<f64>, Vec<f64>) = st
+                .iter()
+                .filter_map(|(seed, x)| sc.get(seed).map(|y| (*x, *y)))
+                .unzip();
+            let diffs: Vec<f64> = a.iter().zip(&b).map(|(x, y)| x - y).collect();
+            let w = welch(&a, &b);
+            let pt = paired_t(&a, &b);
+            Tested {
+                pairs: a.len(),
+                diff: pt.diff,
+                boot: bootstrap_mean_ci95(&diffs, BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED),
+                welch_half: w.half_width,
+                welch_p: w.p_value,
+                paired_half: pt.half_width,
+                paired_p: pt.p_value,
+                detectable: paired_detectable_effect(a.len(), ALPHA / pairs.len() as f64, POWER)
+                    * pt.sd,
+            }
+        })
+        .collect();
+    let welch_holm = holm(&tested.iter().map(|t| t.welch_p).collect::<Vec<_>>());
+    let paired_holm = holm(&tested.iter().map(|t| t.paired_p).collect::<Vec<_>>());
+    write!(
+        md,
+        "\n## Comparisons, paired by seed\n\nDifference of the scores (treatment - control) over the seeds both have: a paired bootstrap 95% interval ({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}), Welch's t on the two sets of scores and the paired t, each with its raw two-sided p and Holm's correction across the {} comparisons of this table. Detectable: the mean difference a paired t at the first Holm level ({ALPHA} / {}) finds with {:.0}% power, given the observed spread of the differences.\n\n| env | treatment | control | pairs | difference | bootstrap 95% CI | Welch 95% CI | Welch p | Welch p (Holm) | paired 95% CI | paired p | paired p (Holm) | detectable |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        pairs.len(),
+        pairs.len(),
+        POWER * 100.0
+    )?;
+    for (i, ((env, t, c), r)) in pairs.iter().zip(&tested).enumerate() {
+        let (t, c) = (&envs[env][*t].label, &envs[env][*c].label);
+        let interval = |h: f64| {
+            if h.is_finite() {
+                format!("[{:+.1}, {:+.1}]", r.diff - h, r.diff + h)
+            } else {
+                "".into()
+            }
+        };
+        let boot = if r.boot.0.is_finite() {
+            format!("[{:+.1}, {:+.1}]", r.boot.0, r.boot.1)
+        } else {
+            String::new()
+        };
+        let diff = if r.diff.is_finite() {
+            format!("{:+.1}", r.diff)
+        } else {
+            String::new()
+        };
+        writeln!(
+            md,
+            "| {env} | {t} | {c} | {} | {diff} | {boot} | {} | {} | {} | {} | {} | {} | {} |",
+            r.pairs,
+            interval(r.welch_half),
+            p(r.welch_p),
+            p(welch_holm[i]),
+            interval(r.paired_half),
+            p(r.paired_p),
+            p(paired_holm[i]),
+            if r.detectable.is_finite() {
+                format!("{:.1}", r.detectable)
+            } else {
+                String::new()
+            }
+        )?;
+        writeln!(
+            csv,
+            "{env},{t},{c},{},{},{},{},{},{},{},{},{},{},{}",
+            r.pairs,
+            r.diff,
+            r.boot.0,
+            r.boot.1,
+            r.welch_half,
+            r.welch_p,
+            welch_holm[i],
+            r.paired_half,
+            r.paired_p,
+            paired_holm[i],
+            r.detectable
+        )?;
+    }
+    Ok(csv)
+}
+
+/// A run's diagnostics after the switch: the means over its advised episodes (advisor version
+/// 1 or more) of the advisor share, the mean accepted index and the argmax share, and the
+/// argmax share over the first and the last tenth of those episodes.
+#[derive(Clone, Copy)]
+struct Diagnostics {
+    episodes: usize,
+    advisor_share: f64,
+    accepted_index: f64,
+    argmax_share: f64,
+    argmax_first_tenth: f64,
+    argmax_last_tenth: f64,
+}
+
+fn mean_of(xs: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = xs.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+fn diagnostics(episodes: &[EpisodeRow]) -> Option<Diagnostics> {
+    let advised: Vec<&EpisodeRow> = episodes.iter().filter(|e| e.advisor_version >= 1).collect();
+    if advised.is_empty() {
+        return None;
+    }
+    let tenth = advised.len().div_ceil(10);
+    let argmax = |rows: &[&EpisodeRow]| mean_of(rows.iter().filter_map(|e| e.argmax_share));
+    Some(Diagnostics {
+        episodes: advised.len(),
+        advisor_share: mean_of(advised.iter().map(|e| e.advisor_share)),
+        accepted_index: mean_of(advised.iter().filter_map(|e| e.mean_accepted_index)),
+        argmax_share: argmax(&advised),
+        argmax_first_tenth: argmax(&advised[..tenth]),
+        argmax_last_tenth: argmax(&advised[advised.len() - tenth..]),
+    })
+}
+
+/// The diagnostics table (markdown and CSV, one row per run) of the methods that take advice.
+fn write_diagnostics(md: &mut String, envs: &BTreeMap<String, Vec<Method>>) -> Result<String> {
+    let mut csv = String::from(
+        "env,method,seed,advised_episodes,advisor_share,mean_accepted_index,argmax_share,argmax_share_first_tenth,argmax_share_last_tenth\n",
+    );
+    let mut rows = Vec::new();
+    for (env, methods) in envs {
+        for m in methods {
+            let per_run: Vec<(u64, Diagnostics)> = m
+                .runs
+                .iter()
+                .filter_map(|r| diagnostics(&r.episodes).map(|d| (r.seed, d)))
+                .collect();
+            if per_run.is_empty() {
+                continue;
+            }
+            for (seed, d) in &per_run {
+                writeln!(
+                    csv,
+                    "{env},{},{seed},{},{},{},{},{},{}",
+                    m.label,
+                    d.episodes,
+                    d.advisor_share,
+                    d.accepted_index,
+                    d.argmax_share,
+                    d.argmax_first_tenth,
+                    d.argmax_last_tenth
+                )?;
+            }
+            let across = |f: fn(&Diagnostics) -> f64| {
+                let xs: Vec<f64> = per_run
+                    .iter()
+                    .map(|(_, d)| f(d))
+                    .filter(|x| x.is_finite())
+                    .collect();
+                let (mean, half) = mean_ci95(&xs);
+                if xs.is_empty() {
+                    String::new()
+                } else if half.is_finite() {
+                    format!("{mean:.3} ± {half:.3}")
+                } else {
+                    format!("{mean:.3}")
+                }
+            };
+            rows.push(format!(
+                "| {env} | {} | {} | {} | {} | {} | {} | {} |",
+                m.label,
+                per_run.len(),
+                across(|d| d.advisor_share),
+                across(|d| d.accepted_index),
+                across(|d| d.argmax_share),
+                across(|d| d.argmax_first_tenth),
+                across(|d| d.argmax_last_tenth),
+            ));
+        }
+    }
+    if !rows.is_empty() {
+        write!(
+            md,
+            "\n## Intersection diagnostics after the switch\n\nPer run, the mean over its advised episodes (advisor version 1 or more) of each episode's advisor share, mean accepted index and argmax share (the share of accepted candidates that had the highest learner density of their N; docs/ALGORITHMS.md), and the argmax share over the first and the last tenth of those episodes; then the mean across runs with its 95% interval.\n\n| env | method | runs | advisor share | mean accepted index | argmax share | argmax, first tenth | argmax, last tenth |\n|---|---|---|---|---|---|---|---|\n"
+        )?;
+        for r in rows {
+            writeln!(md, "{r}")?;
+        }
+    }
+    Ok(csv)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(advisor_version: u32, argmax: Option<f64>, index: Option<f64>) -> EpisodeRow {
+        EpisodeRow {
+            episode: 0,
+            step: 0,
+            episode_return: 0.0,
+            length: 1,
+            wall_s: 0.0,
+            advisor_share: if advisor_version > 0 { 1.0 } else { 0.0 },
+            mean_accepted_index: index,
+            advisor_version,
+            learner: 0,
+            argmax_share: argmax,
+            terminated: false,
+            truncated: false,
+        }
+    }
+
+    #[test]
+    fn a_score_is_the_mean_of_the_last_evaluations() {
+        let run = EvalRun {
+            seed: 0,
+            returns: vec![1.0, 2.0, 3.0, 4.0, 8.0],
+            due_steps: vec![],
+            episodes: vec![],
+        };
+        assert_eq!(run.score(), Some(5.0));
+        let short = EvalRun {
+            returns: vec![1.0, 2.0],
+            ..run
+        };
+        assert_eq!(short.score(), None);
+    }
+
+    #[test]
+    fn diagnostics_count_only_advised_episodes() {
+        // Two unadvised episodes, then 20 advised: argmax 0 in the first 10, 1 in the last 10.
+        let mut eps = vec![episode(0, None, None), episode(0, None, None)];
+        eps.extend(
+            (0..20).map(|i| episode(1, Some(if i < 10 { 0.0 } else { 1.0 }), Some(i as f64))),
+        );
+        let d = diagnostics(&eps).unwrap();
+        assert_eq!(d.episodes, 20);
+        assert_eq!(d.advisor_share, 1.0);
+        assert_eq!(d.accepted_index, 9.5);
+        assert_eq!(d.argmax_share, 0.5);
+        assert_eq!((d.argmax_first_tenth, d.argmax_last_tenth), (0.0, 1.0));
+        assert!(diagnostics(&eps[..2]).is_none());
+    }
+
+    #[test]
+    fn comparisons_parse() {
+        let c: Comparison = "st-pi_I20_N4096:sac".parse().unwrap();
+        assert_eq!(
+            (c.treatment.as_str(), c.control.as_str()),
+            ("st-pi_I20_N4096", "sac")
+        );
+        assert!("st-pi".parse::<Comparison>().is_err());
+        assert!(":sac".parse::<Comparison>().is_err());
+    }
+}
