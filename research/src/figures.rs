@@ -121,17 +121,28 @@ fn write_evaluation(
         &eval.figure4,
     )?;
     let mut files = vec![stem.with_extension("png"), stem.with_extension("svg")];
-    for (file, text) in [
-        ("evaluation.md", &eval.markdown),
-        ("evaluation_scores.csv", &eval.scores_csv),
-        ("evaluation_comparisons.csv", &eval.comparisons_csv),
-        ("evaluation_diagnostics.csv", &eval.diagnostics_csv),
-    ] {
-        let path = out.join(file);
-        selftransfer_policy::io::write_atomic(&path, text.as_bytes())?;
-        files.push(path);
-    }
+    files.extend(write_texts(
+        out,
+        &[
+            ("evaluation.md", &eval.markdown),
+            ("evaluation_scores.csv", &eval.scores_csv),
+            ("evaluation_comparisons.csv", &eval.comparisons_csv),
+            ("evaluation_diagnostics.csv", &eval.diagnostics_csv),
+        ],
+    )?);
     Ok(files)
+}
+
+/// Writes each `(file name, text)` into `out` atomically; returns the paths.
+fn write_texts(out: &Path, texts: &[(&str, &String)]) -> Result<Vec<PathBuf>> {
+    texts
+        .iter()
+        .map(|(name, text)| {
+            let path = out.join(name);
+            selftransfer_policy::io::write_atomic(&path, text.as_bytes())?;
+            Ok(path)
+        })
+        .collect()
 }
 
 /// The method the gains are against, with its per-seed final returns and AUCs (empty where
@@ -464,16 +475,13 @@ impl Report {
 
     /// summary.md, summary.csv and curves.csv.
     fn write_tables(&self, out: &Path) -> Result<Vec<PathBuf>> {
-        let mut files = Vec::new();
-        for (name, text) in [
-            ("summary.md", &self.md),
-            ("summary.csv", &self.csv),
-            ("curves.csv", &self.curves_csv),
-        ] {
-            let path = out.join(name);
-            selftransfer_policy::io::write_atomic(&path, text.as_bytes())?;
-            files.push(path);
-        }
-        Ok(files)
+        write_texts(
+            out,
+            &[
+                ("summary.md", &self.md),
+                ("summary.csv", &self.csv),
+                ("curves.csv", &self.curves_csv),
+            ],
+        )
     }
 }
