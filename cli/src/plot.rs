@@ -26,6 +26,11 @@ pub struct Args {
     /// Holm-corrected together (default: every method against --baseline).
     #[arg(long = "compare", value_name = "TREATMENT:CONTROL")]
     comparisons: Vec<figures::Comparison>,
+    /// Another experiment folder whose comparisons (the same --compare, names matched by
+    /// label, folder or method) join the evaluation report's table and its Holm family, as
+    /// a plan that corrects across environments asks (repeatable).
+    #[arg(long, value_name = "EXPERIMENT_DIR")]
+    family: Vec<PathBuf>,
     /// Also plot an experiment's unfinished runs (by default only finished runs count).
     #[arg(long)]
     include_unfinished: bool,
@@ -48,6 +53,7 @@ pub fn run(a: Args) -> Result<()> {
             baseline: a.baseline,
             include_unfinished: a.include_unfinished,
             comparisons: a.comparisons,
+            family: a.family,
         };
         let written = figures::run(dir, &opts)?;
         print!("{}", written.summary_markdown);

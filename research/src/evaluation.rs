@@ -5,9 +5,11 @@
 //! - A run's **score** is the mean return of its last [`SCORE_EVALUATIONS`] evaluations.
 //! - Each **comparison** `treatment:control` pairs the two methods' runs by seed and gives the
 //!   mean difference of the scores with three intervals and tests: a paired bootstrap 95%
-//!   interval ([`BOOTSTRAP_RESAMPLES`] resamples), Welch's t on the two sets of scores, and the
-//!   paired t. The p-values of all the report's comparisons (every environment) form one
-//!   family, Holm-corrected, reported beside the raw ones, with the effect the design detects.
+//!   interval ([`BOOTSTRAP_RESAMPLES`] resamples), Welch's t on the two sets of scores (of the
+//!   seeds both have), and the paired t. The comparisons of the report's experiment and of the
+//!   experiments named as its family (`--family`: Ant's beside HalfCheetah's) form one family
+//!   of tests, Holm-corrected, reported beside the raw p-values, with the effect the design
+//!   detects and a verdict.
 //! - **Figure 4**: the mean evaluation return against environment steps, 95% bands.
 //! - The **diagnostics** of the advised steps after the switch: advisor share, mean accepted
 //!   index and argmax share (docs/ALGORITHMS.md), per run, then across seeds.
@@ -17,7 +19,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use anyhow::{Result, bail};
@@ -39,8 +41,9 @@ const BOOTSTRAP_SEED: u64 = 0;
 const ALPHA: f64 = 0.05;
 const POWER: f64 = 0.8;
 
-/// `TREATMENT:CONTROL`: each a method's label (as in the figures) or its folder name (the
-/// run id's middle part, e.g. `st-pi_I20_N4096`).
+/// `TREATMENT:CONTROL`: each a method's label (as in the figures), its folder name (the run
+/// id's middle part, e.g. `st-pi_I20_N4096`) or its method (`st-pi`, where an environment has
+/// one variant of it), so that one comparison names the same arms in several experiments.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Comparison {
     pub treatment: String,
@@ -82,14 +85,25 @@ impl EvalRun {
 /// One method on one environment.
 struct Method {
     label: String,
-    folder: String,
     color: usize,
     runs: Vec<EvalRun>,
 }
 
 impl Method {
-    fn answers_to(&self, name: &str) -> bool {
-        self.label == name || self.folder == name
+    /// The due steps of the evaluations its scores average, as `first-last` (ranges of
+    /// different runs joined by `, `), so that an unfinished run's score says where it stands.
+    fn scored_steps(&self) -> String {
+        let mut ranges: Vec<String> = self
+            .runs
+            .iter()
+            .filter(|r| r.score().is_some())
+            .map(|r| {
+                let tail = &r.due_steps[r.due_steps.len() - SCORE_EVALUATIONS..];
+                format!("{}-{}", tail[0], tail[tail.len() - 1])
+            })
+            .collect();
+        ranges.dedup();
+        ranges.join(", ")
     }
 
     /// Per seed, the run's score (runs with too few evaluations have none).
@@ -113,23 +127,37 @@ pub struct EvaluationReport {
 
 /// The evaluation report of an experiment folder, or `None` when no run has evaluations.
 /// `comparisons` empty: every method against `baseline`.
+/// `family`: other experiment folders whose comparisons (the same `comparisons`) join this
+/// report's table and its Holm family.
 pub fn report(
     dir: &Path,
     manifest: &Manifest,
+    family: &[PathBuf],
     comparisons: &[Comparison],
     baseline: &str,
     include_unfinished: bool,
 ) -> Result<Option<EvaluationReport>> {
-    let envs = load(dir, manifest, include_unfinished)?;
+    let mut envs = load(dir, manifest, include_unfinished)?;
     if envs.values().all(|ms| {
         ms.iter()
             .all(|m| m.runs.iter().all(|r| r.returns.is_empty()))
     }) {
         return Ok(None);
     }
-    let pairs = comparison_pairs(manifest, &envs, comparisons, baseline)?;
+    let mut pairs = comparison_pairs(manifest, comparisons, baseline)?;
+    let mut family_envs = BTreeMap::new();
+    for other in family {
+        let other_manifest = Manifest::load(other)?;
+        let other_envs = load(other, &other_manifest, include_unfinished)?;
+        pairs.extend(comparison_pairs(&other_manifest, comparisons, baseline)?);
+        for (env, methods) in other_envs {
+            if envs.contains_key(&env) || family_envs.insert(env.clone(), methods).is_some() {
+                bail!("--family {} repeats env {env}", other.display());
+            }
+        }
+    }
     let mut md = format!(
-        "# {}: the learner's own evaluation\n\nScore of a run: the mean return of its last {SCORE_EVALUATIONS} deterministic evaluations (evaluations.csv: the learner's mean action, no advisor, at fixed seeds; dpd: the mean of its two learners'). ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | score | per seed |\n|---|---|---|---|---|\n",
+        "# {}: the learner's own evaluation\n\nScore of a run: the mean return of its last {SCORE_EVALUATIONS} deterministic evaluations (evaluations.csv: the learner's mean action, no advisor, at fixed seeds; dpd: the mean of its two learners', at their combined steps), due at the steps shown. ± is the 95% Student-t interval of the mean across seeds.\n\n| env | method | seeds | score | scored at steps | per seed |\n|---|---|---|---|---|---|\n",
         manifest.name
     );
     let mut scores_csv = String::from("env,method,seed,score\n");
@@ -143,10 +171,11 @@ pub fn report(
                 scores.iter().map(|(s, v)| format!("{s}: {v:.1}")).collect();
             writeln!(
                 md,
-                "| {env} | {} | {} | {} | {} |",
+                "| {env} | {} | {} | {} | {} | {} |",
                 m.label,
                 values.len(),
                 ci(mean, half),
+                m.scored_steps(),
                 per_seed.join(", ")
             )?;
             for (s, v) in &scores {
@@ -155,8 +184,11 @@ pub fn report(
         }
         figure4.push(evaluation_panel(env, methods));
     }
+    let mut diagnostics_md = String::new();
+    let diagnostics_csv = write_diagnostics(&mut diagnostics_md, &envs)?;
+    envs.extend(family_envs);
     let comparisons_csv = write_comparisons(&mut md, &envs, &pairs)?;
-    let diagnostics_csv = write_diagnostics(&mut md, &envs)?;
+    md.push_str(&diagnostics_md);
     Ok(Some(EvaluationReport {
         markdown: md,
         scores_csv,
@@ -211,7 +243,6 @@ fn load(
             Vec::new()
         };
         let methods = envs.entry(r.run.env.clone()).or_default();
-        let folder = r.run.id.split('/').nth(1).unwrap_or_default().to_owned();
         let color = labels
             .iter()
             .position(|l| *l == r.run.label)
@@ -221,7 +252,6 @@ fn load(
             None => {
                 methods.push(Method {
                     label: r.run.label.clone(),
-                    folder,
                     color,
                     runs: Vec::new(),
                 });
@@ -238,21 +268,29 @@ fn load(
     Ok(envs)
 }
 
-/// A run's evaluation returns and the step each was due at (the k-th at k x `every`, the last
-/// at the step it ran, the run's end); for two learners (dpd), the mean of theirs, as far as
-/// both reach. `None` without an evaluations file.
+/// A run's evaluation returns and the step each was due at: an evaluation runs at the first
+/// episode end past a multiple of `every`, so it was due at the multiple below the step it ran
+/// at, except the run's last, which runs at the run's end. For two learners (dpd), each of
+/// which evaluates at its own steps, the mean of the two learners' k-th evaluations, as far as
+/// both reach, due at twice the step (the combined steps of metrics.csv). `None` without an
+/// evaluations file; an error with one learner's file only.
 fn read_evaluations(run_dir: &Path, every: u64) -> Result<Option<(Vec<f64>, Vec<u64>)>> {
     let own = run_dir.join("evaluations.csv");
     let files: Vec<_> = if own.is_file() {
-        vec![own]
+        vec![own.clone()]
     } else {
         (0..2)
             .map(|k| run_dir.join(format!("learner-{k}/evaluations.csv")))
             .filter(|f| f.is_file())
             .collect()
     };
-    if files.is_empty() {
-        return Ok(None);
+    match files.len() {
+        0 => return Ok(None),
+        1 if !own.is_file() => bail!(
+            "{} holds one learner's evaluations.csv of two",
+            run_dir.display()
+        ),
+        _ => {}
     }
     let per_file: Vec<Vec<EvaluationRow>> =
         files.iter().map(|f| read_rows(f)).collect::<Result<_>>()?;
@@ -261,10 +299,16 @@ fn read_evaluations(run_dir: &Path, every: u64) -> Result<Option<(Vec<f64>, Vec<
         .map(|i| per_file.iter().map(|rows| rows[i].mean_return).sum::<f64>() / files.len() as f64)
         .collect();
     let first = &per_file[0];
+    let learners = files.len() as u64;
     let due_steps = (0..n)
-        .map(|i| match every {
-            0 => first[i].step,
-            e => ((i as u64 + 1) * e).min(first[i].step),
+        .map(|i| {
+            let ran = first[i].step;
+            let due = match every {
+                0 => ran,
+                _ if i + 1 == first.len() => ran,
+                e => ran / e * e,
+            };
+            due * learners
         })
         .collect();
     Ok(Some((returns, due_steps)))
@@ -309,40 +353,70 @@ fn evaluation_panel(env: &str, methods: &[Method]) -> Panel {
     }
 }
 
-/// The comparisons to make, as (env, treatment index, control index), where both methods have
-/// evaluated runs.
+/// One row of the comparisons table: an environment and the labels of its two arms.
+struct Pair {
+    env: String,
+    treatment: String,
+    control: String,
+}
+
+/// The comparisons an experiment plans, from its manifest (so that a family keeps its size
+/// while runs are missing): per environment, each `comparisons` entry whose two arms it has
+/// (empty: every method against `baseline`). A name that is no method of the experiment, or
+/// that names two variants of one environment, is an error.
 fn comparison_pairs(
     manifest: &Manifest,
-    envs: &BTreeMap<String, Vec<Method>>,
     comparisons: &[Comparison],
     baseline: &str,
-) -> Result<Vec<(String, usize, usize)>> {
+) -> Result<Vec<Pair>> {
+    let mut labels: BTreeMap<&str, Vec<(&str, &str, &str)>> = BTreeMap::new();
+    for r in &manifest.runs {
+        let arms = labels.entry(r.run.env.as_str()).or_default();
+        let folder = r.run.id.split('/').nth(1).unwrap_or_default();
+        if !arms.iter().any(|(l, _, _)| *l == r.run.label) {
+            arms.push((&r.run.label, folder, &r.run.method));
+        }
+    }
+    let find = |arms: &[(&str, &str, &str)], name: &str| -> Result<Option<String>> {
+        let hits: Vec<&str> = arms
+            .iter()
+            .filter(|(l, f, m)| *l == name || *f == name || *m == name)
+            .map(|(l, _, _)| *l)
+            .collect();
+        match hits.as_slice() {
+            [] => Ok(None),
+            [one] => Ok(Some((*one).to_owned())),
+            _ => bail!("--compare names {name:?}, which is several methods: {hits:?}"),
+        }
+    };
     let mut pairs = Vec::new();
-    for (env, methods) in envs {
-        let find = |name: &str| methods.iter().position(|m| m.answers_to(name));
+    for (env, arms) in &labels {
+        let mut add = |t: String, c: String| {
+            pairs.push(Pair {
+                env: (*env).to_owned(),
+                treatment: t,
+                control: c,
+            })
+        };
         if comparisons.is_empty()
-            && let Some(c) = find(baseline)
+            && let Some(c) = find(arms, baseline)?
         {
-            pairs.extend(
-                (0..methods.len())
-                    .filter(|&t| t != c)
-                    .map(|t| (env.clone(), t, c)),
-            );
+            for (l, _, _) in arms.iter().filter(|(l, _, _)| *l != c) {
+                add((*l).to_owned(), c.clone());
+            }
         }
         for cmp in comparisons {
-            if let (Some(t), Some(c)) = (find(&cmp.treatment), find(&cmp.control)) {
-                pairs.push((env.clone(), t, c));
+            if let (Some(t), Some(c)) = (find(arms, &cmp.treatment)?, find(arms, &cmp.control)?) {
+                add(t, c);
             }
         }
     }
-    // A name that is no method of the experiment is a mistake; one whose runs have not
-    // evaluated yet just has no row.
     for cmp in comparisons {
         for name in [&cmp.treatment, &cmp.control] {
-            let known = manifest
-                .runs
-                .iter()
-                .any(|r| r.run.label == *name || r.run.id.split('/').nth(1) == Some(name.as_str()));
+            let mut known = false;
+            for arms in labels.values() {
+                known |= find(arms, name)?.is_some();
+            }
             if !known {
                 bail!("--compare names {name:?}, which is no method of the experiment");
             }
@@ -355,6 +429,8 @@ fn comparison_pairs(
 struct Tested {
     pairs: usize,
     diff: f64,
+    /// The difference in standard deviations of the per-seed differences.
+    standardized: f64,
     boot: (f64, f64),
     welch_half: f64,
     welch_p: f64,
@@ -363,22 +439,57 @@ struct Tested {
     detectable: f64,
 }
 
-/// The comparisons' table (markdown and CSV), Holm-corrected as one family.
+/// The verdict of the plans: the treatment wins (or loses) where the Holm-corrected Welch p is
+/// below [`ALPHA`] and the bootstrap interval excludes 0 on the same side; else the difference
+/// is not detected at this power.
+fn verdict(t: &Tested, holm_p: f64) -> &'static str {
+    let significant = holm_p < ALPHA; // false for NaN: no test
+    if !significant {
+        "not detected"
+    } else if t.diff > 0.0 && t.boot.0 > 0.0 {
+        "treatment better"
+    } else if t.diff < 0.0 && t.boot.1 < 0.0 {
+        "treatment worse"
+    } else {
+        "not detected"
+    }
+}
+
+fn signed(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:+.1}")
+    } else {
+        String::new()
+    }
+}
+
+/// The comparisons' table (markdown and CSV), Holm-corrected as one family of all its rows
+/// (a row without a test yet counts in the family's size, as a p-value of 1 would).
 fn write_comparisons(
     md: &mut String,
     envs: &BTreeMap<String, Vec<Method>>,
-    pairs: &[(String, usize, usize)],
+    pairs: &[Pair],
 ) -> Result<String> {
     let mut csv = String::from(
-        "env,treatment,control,pairs,diff,bootstrap_lo,bootstrap_hi,welch_ci95,welch_p,welch_p_holm,paired_ci95,paired_p,paired_p_holm,detectable_diff\n",
+        "env,treatment,control,pairs,diff,standardized_diff,bootstrap_lo,bootstrap_hi,welch_ci95,welch_p,welch_p_holm,paired_ci95,paired_p,paired_p_holm,detectable_diff,verdict\n",
     );
     if pairs.is_empty() {
         return Ok(csv);
     }
+    let scores = |env: &str, label: &str| {
+        envs.get(env)
+            .and_then(|ms| ms.iter().find(|m| m.label == label))
+            .map(Method::scores)
+            .unwrap_or_default()
+    };
+    let level = ALPHA / pairs.len() as f64;
     let tested: Vec<Tested> = pairs
         .iter()
-        .map(|(env, t, c)| {
-            let (st, sc) = (envs[env][*t].scores(), envs[env][*c].scores());
+        .map(|pair| {
+            let (st, sc) = (
+                scores(&pair.env, &pair.treatment),
+                scores(&pair.env, &pair.control),
+            );
             let (a, b): (Vec<f64>, Vec<f64>) = st
                 .iter()
                 .filter_map(|(seed, x)| sc.get(seed).map(|y| (*x, *y)))
@@ -389,13 +500,13 @@ fn write_comparisons(
             Tested {
                 pairs: a.len(),
                 diff: pt.diff,
+                standardized: pt.diff / pt.sd,
                 boot: bootstrap_mean_ci95(&diffs, BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED),
                 welch_half: w.half_width,
                 welch_p: w.p_value,
                 paired_half: pt.half_width,
                 paired_p: pt.p_value,
-                detectable: paired_detectable_effect(a.len(), ALPHA / pairs.len() as f64, POWER)
-                    * pt.sd,
+                detectable: paired_detectable_effect(a.len(), level, POWER) * pt.sd,
             }
         })
         .collect();
@@ -403,18 +514,16 @@ fn write_comparisons(
     let paired_holm = holm(&tested.iter().map(|t| t.paired_p).collect::<Vec<_>>());
     write!(
         md,
-        "\n## Comparisons, paired by seed\n\nDifference of the scores (treatment - control) over the seeds both have: a paired bootstrap 95% interval ({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}), Welch's t on the two sets of scores and the paired t, each with its raw two-sided p and Holm's correction across the {} comparisons of this table. Detectable: the mean difference a paired t at the first Holm level ({ALPHA} / {}) finds with {:.0}% power, given the observed spread of the differences.\n\n| env | treatment | control | pairs | difference | bootstrap 95% CI | Welch 95% CI | Welch p | Welch p (Holm) | paired 95% CI | paired p | paired p (Holm) | detectable |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-        pairs.len(),
-        pairs.len(),
-        POWER * 100.0
+        "\n## Comparisons, paired by seed\n\nDifference of the scores (treatment - control) over the seeds both have, also in standard deviations of the per-seed differences (sd): a paired bootstrap 95% interval ({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}), Welch's t on the two arms' scores of those seeds and the paired t, each with its raw two-sided p and Holm's correction across the {m} comparisons of this table (a row without a test yet counts in the {m}). Detectable: the mean difference a paired t at the first Holm level ({ALPHA} / {m}) finds with {power:.0}% power, given the observed spread of the differences. Verdict: better or worse where the Holm-corrected Welch p is below {ALPHA} and the bootstrap interval excludes 0; else not detected at this power.\n\n| env | treatment | control | pairs | difference | sd | bootstrap 95% CI | Welch 95% CI | Welch p | Welch p (Holm) | paired 95% CI | paired p | paired p (Holm) | detectable | verdict |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        m = pairs.len(),
+        power = POWER * 100.0
     )?;
-    for (i, ((env, t, c), r)) in pairs.iter().zip(&tested).enumerate() {
-        let (t, c) = (&envs[env][*t].label, &envs[env][*c].label);
+    for (i, (pair, r)) in pairs.iter().zip(&tested).enumerate() {
         let interval = |h: f64| {
             if h.is_finite() {
                 format!("[{:+.1}, {:+.1}]", r.diff - h, r.diff + h)
             } else {
-                "".into()
+                String::new()
             }
         };
         let boot = if r.boot.0.is_finite() {
@@ -422,32 +531,37 @@ fn write_comparisons(
         } else {
             String::new()
         };
-        let diff = if r.diff.is_finite() {
-            format!("{:+.1}", r.diff)
+        let standardized = if r.standardized.is_finite() {
+            format!("{:+.2}", r.standardized)
         } else {
             String::new()
         };
+        let verdict = verdict(r, welch_holm[i]);
         writeln!(
             md,
-            "| {env} | {t} | {c} | {} | {diff} | {boot} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {standardized} | {boot} | {} | {} | {} | {} | {} | {} | {} | {verdict} |",
+            pair.env,
+            pair.treatment,
+            pair.control,
             r.pairs,
+            signed(r.diff),
             interval(r.welch_half),
             p(r.welch_p),
             p(welch_holm[i]),
             interval(r.paired_half),
             p(r.paired_p),
             p(paired_holm[i]),
-            if r.detectable.is_finite() {
-                format!("{:.1}", r.detectable)
-            } else {
-                String::new()
-            }
+            signed(r.detectable).trim_start_matches('+'),
         )?;
         writeln!(
             csv,
-            "{env},{t},{c},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{verdict}",
+            pair.env,
+            pair.treatment,
+            pair.control,
             r.pairs,
             r.diff,
+            r.standardized,
             r.boot.0,
             r.boot.1,
             r.welch_half,
@@ -480,9 +594,10 @@ fn mean_of(xs: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { f64::NAN } else { sum / n as f64 }
 }
 
+/// `None` for a run with no episode after a switch, or whose advisor never acted (st-reset).
 fn diagnostics(episodes: &[EpisodeRow]) -> Option<Diagnostics> {
     let advised: Vec<&EpisodeRow> = episodes.iter().filter(|e| e.advisor_version >= 1).collect();
-    if advised.is_empty() {
+    if advised.iter().all(|e| e.advisor_share == 0.0) {
         return None;
     }
     let tenth = advised.len().div_ceil(10);
@@ -616,6 +731,10 @@ mod tests {
         assert_eq!(d.argmax_share, 0.5);
         assert_eq!((d.argmax_first_tenth, d.argmax_last_tenth), (0.0, 1.0));
         assert!(diagnostics(&eps[..2]).is_none());
+        // A reset without advice (st-reset): after the switch, but the advisor never acts.
+        let mut reset = episode(1, None, None);
+        reset.advisor_share = 0.0;
+        assert!(diagnostics(&[episode(0, None, None), reset]).is_none());
     }
 
     #[test]

@@ -41,6 +41,8 @@ pub struct PlotOptions {
     pub include_unfinished: bool,
     /// The evaluation report's comparisons (empty: every method against `baseline`).
     pub comparisons: Vec<Comparison>,
+    /// Other experiment folders whose comparisons join the evaluation report's Holm family.
+    pub family: Vec<PathBuf>,
 }
 
 /// What `plot` wrote.
@@ -90,6 +92,7 @@ pub fn run(dir: &Path, opts: &PlotOptions) -> Result<Written> {
     if let Some(eval) = evaluation::report(
         dir,
         &manifest,
+        &opts.family,
         &opts.comparisons,
         &opts.baseline,
         opts.include_unfinished,

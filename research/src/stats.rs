@@ -136,16 +136,14 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] + (pos - lo as f64) * (sorted[hi] - sorted[lo])
 }
 
-/// Holm's step-down adjusted p-values of a family of tests, in the order given: the k-th
-/// smallest of the m finite p-values is multiplied by m - k + 1, the running maximum keeps
-/// them ordered, and they are capped at 1. A NaN p-value (no test) stays NaN and does not
-/// count in m.
+/// Holm's step-down adjusted p-values of a family of m tests, in the order given: the k-th
+/// smallest p-value is multiplied by m - k + 1, the running maximum keeps them ordered, and
+/// they are capped at 1. A NaN p-value (a test not made yet) stays NaN but counts in m, as
+/// the largest p-value would: the family's size is fixed by its plan, not by what has run.
 pub fn holm(p_values: &[f64]) -> Vec<f64> {
-    let mut order: Vec<usize> = (0..p_values.len())
-        .filter(|&i| !p_values[i].is_nan())
-        .collect();
+    let m = p_values.len();
+    let mut order: Vec<usize> = (0..m).filter(|&i| !p_values[i].is_nan()).collect();
     order.sort_by(|&i, &j| p_values[i].total_cmp(&p_values[j]));
-    let m = order.len();
     let mut adjusted = vec![f64::NAN; p_values.len()];
     let mut running = 0.0f64;
     for (k, &i) in order.iter().enumerate() {
@@ -248,9 +246,12 @@ mod tests {
         for (a, e) in adj.iter().zip([0.03, 0.06, 0.06, 0.02]) {
             assert!(close(*a, e, 1e-15), "{adj:?}");
         }
-        // A NaN stays NaN and is not counted: 0.2 x 2, 0.6 x 1.
+        // A NaN stays NaN but counts in m = 3: 0.2 x 3, 0.6 x 2 capped at 1.
         let adj = holm(&[0.6, f64::NAN, 0.2]);
-        assert!(close(adj[0], 0.6, 1e-15) && adj[1].is_nan() && close(adj[2], 0.4, 1e-15));
+        assert!(
+            adj[0] == 1.0 && adj[1].is_nan() && close(adj[2], 0.6, 1e-15),
+            "{adj:?}"
+        );
         // Capped at 1.
         assert_eq!(holm(&[0.7, 0.8]), [1.0, 1.0]);
         assert!(holm(&[]).is_empty());

@@ -187,19 +187,45 @@ fn a_grid_runs_resumes_and_plots() {
 
     // The evaluation report: scores from the last three evaluations (dpd's two learners have
     // two each, so no score), each method against the baseline, paired by seed.
+    let report = std::fs::read_to_string(out.join("figures/evaluation.md")).unwrap();
+    assert!(table.contains(&report), "plot prints the evaluation report");
     for row in [
-        "| pendulum | sac | 2 |",
-        "| pendulum | st-ppr I=1 psi=0.5 | 2 |",
+        "| pendulum | sac | 2 | ",
+        "| pendulum | st-ppr I=1 psi=0.5 | 2 | ",
+        "| pendulum | dpd | 0 | ",
         "| pendulum | st-ppr I=1 psi=0.5 | sac | 2 |",
         "| pendulum | dpd | sac | 0 |",
     ] {
-        assert!(table.contains(row), "{row} in\n{table}");
+        assert!(report.contains(row), "{row} in\n{report}");
     }
-    for f in ["figure4.png", "figure4.svg", "evaluation.md"] {
+    assert!(
+        report.contains("| 200-600 |"),
+        "sac's scored evaluations:\n{report}"
+    );
+    for f in ["figure4.png", "figure4.svg"] {
         assert!(out.join("figures").join(f).is_file(), "{f}");
     }
     let scores = std::fs::read_to_string(out.join("figures/evaluation_scores.csv")).unwrap();
     assert_eq!(scores.lines().count(), 1 + 4, "{scores}");
+    // The two default comparisons are one Holm family of 2: st-ppr's has a test, dpd's (no
+    // scores) none, yet counts.
+    let comparisons =
+        std::fs::read_to_string(out.join("figures/evaluation_comparisons.csv")).unwrap();
+    let mut rows = csv::Reader::from_reader(comparisons.as_bytes());
+    let header = rows.headers().unwrap().clone();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let rows: Vec<csv::StringRecord> = rows.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 2, "{comparisons}");
+    let ppr = rows
+        .iter()
+        .find(|r| &r[col("treatment")] == "st-ppr I=1 psi=0.5")
+        .unwrap();
+    let (raw, holm): (f64, f64) = (
+        ppr[col("welch_p")].parse().unwrap(),
+        ppr[col("welch_p_holm")].parse().unwrap(),
+    );
+    assert!((0.0..=1.0).contains(&raw), "{comparisons}");
+    assert!((holm - (2.0 * raw).min(1.0)).abs() < 1e-12, "{comparisons}");
     // An explicit comparison by folder name; a name that is no method is refused.
     let figures2 = tmp.path().join("figures2");
     let named = run_ok(&[
@@ -216,6 +242,18 @@ fn a_grid_runs_resumes_and_plots() {
         "{named}"
     );
     assert!(!named.contains("| pendulum | dpd | sac |"), "{named}");
+    // A family member must bring other environments.
+    let repeated = run(&[
+        "plot",
+        out_s,
+        "--family",
+        out_s,
+        "--out",
+        figures2.to_str().unwrap(),
+    ]);
+    assert!(!repeated.status.success());
+    let err = String::from_utf8_lossy(&repeated.stderr);
+    assert!(err.contains("repeats env pendulum"), "{err}");
     let refused = run(&["plot", out_s, "--compare", "st-pi:sac"]);
     assert!(!refused.status.success());
     let err = String::from_utf8_lossy(&refused.stderr);
