@@ -158,9 +158,10 @@ struct Baseline<'a> {
 }
 
 /// One cell pair of the summary table: the gain with its interval, and its p-value.
+/// A single seed per method has a difference but no interval or test: those cells stay empty.
 fn gain_cells(w: Option<Welch>) -> (String, String) {
     match w {
-        Some(w) => (
+        Some(w) if w.half_width.is_finite() => (
             format!(
                 "{:+.1} [{:+.1}, {:+.1}]",
                 w.diff,
@@ -169,6 +170,7 @@ fn gain_cells(w: Option<Welch>) -> (String, String) {
             ),
             format!("{:.3}", w.p_value),
         ),
+        Some(w) => (format!("{:+.1}", w.diff), "".into()),
         None => ("".into(), "".into()),
     }
 }
