@@ -25,8 +25,9 @@ use std::str::FromStr;
 use anyhow::{Result, bail};
 
 use crate::experiment::Manifest;
+use crate::figures::fmt_ci;
 use crate::stats::{
-    bootstrap_mean_ci95, holm, mean_ci95, paired_detectable_effect, paired_t, welch,
+    bootstrap_mean_ci95, holm, mean_ci95, mean_var, paired_detectable_effect, paired_t, welch,
 };
 use selftransfer_learner::files::{EpisodeRow, EvaluationRow, read_rows};
 use selftransfer_render::chart::{Band, Panel};
@@ -115,8 +116,7 @@ impl Method {
     }
 }
 
-/// What the evaluation report found: its tables, Figure 4's panels, and whether any run had
-/// evaluations at all.
+/// What the evaluation report found: its tables (markdown and CSV) and Figure 4's panels.
 pub struct EvaluationReport {
     pub markdown: String,
     pub scores_csv: String,
@@ -174,7 +174,7 @@ pub fn report(
                 "| {env} | {} | {} | {} | {} | {} |",
                 m.label,
                 values.len(),
-                ci(mean, half),
+                fmt_ci(mean, half),
                 m.scored_steps(),
                 per_seed.join(", ")
             )?;
@@ -198,22 +198,17 @@ pub fn report(
     }))
 }
 
-fn ci(mean: f64, half: f64) -> String {
-    if half.is_finite() {
-        format!("{mean:.1} ± {half:.1}")
-    } else if mean.is_finite() {
-        format!("{mean:.1}")
+/// A table cell: `x` formatted by `text`, empty where there is no number (NaN: no test).
+fn cell(x: f64, text: impl FnOnce(f64) -> String) -> String {
+    if x.is_finite() {
+        text(x)
     } else {
-        "".into()
+        String::new()
     }
 }
 
 fn p(x: f64) -> String {
-    if x.is_nan() {
-        "".into()
-    } else {
-        format!("{x:.3}")
-    }
+    cell(x, |x| format!("{x:.3}"))
 }
 
 /// Per environment, the methods (in the manifest's order) with their runs' evaluations.
@@ -222,12 +217,9 @@ fn load(
     manifest: &Manifest,
     include_unfinished: bool,
 ) -> Result<BTreeMap<String, Vec<Method>>> {
-    let mut labels: Vec<&str> = Vec::new();
+    let labels = manifest.labels();
     let mut envs: BTreeMap<String, Vec<Method>> = BTreeMap::new();
     for r in &manifest.runs {
-        if !labels.contains(&r.run.label.as_str()) {
-            labels.push(&r.run.label);
-        }
         let run_dir = dir.join(&r.run.id);
         if !(include_unfinished || run_dir.join("summary.json").is_file()) {
             continue;
@@ -455,14 +447,6 @@ fn verdict(t: &Tested, holm_p: f64) -> &'static str {
     }
 }
 
-fn signed(x: f64) -> String {
-    if x.is_finite() {
-        format!("{x:+.1}")
-    } else {
-        String::new()
-    }
-}
-
 /// The comparisons' table (markdown and CSV), Holm-corrected as one family of all its rows
 /// (a row without a test yet counts in the family's size, as a p-value of 1 would).
 fn write_comparisons(
@@ -519,23 +503,9 @@ fn write_comparisons(
         power = POWER * 100.0
     )?;
     for (i, (pair, r)) in pairs.iter().zip(&tested).enumerate() {
-        let interval = |h: f64| {
-            if h.is_finite() {
-                format!("[{:+.1}, {:+.1}]", r.diff - h, r.diff + h)
-            } else {
-                String::new()
-            }
-        };
-        let boot = if r.boot.0.is_finite() {
-            format!("[{:+.1}, {:+.1}]", r.boot.0, r.boot.1)
-        } else {
-            String::new()
-        };
-        let standardized = if r.standardized.is_finite() {
-            format!("{:+.2}", r.standardized)
-        } else {
-            String::new()
-        };
+        let interval = |h: f64| cell(h, |h| format!("[{:+.1}, {:+.1}]", r.diff - h, r.diff + h));
+        let boot = cell(r.boot.0, |lo| format!("[{lo:+.1}, {:+.1}]", r.boot.1));
+        let standardized = cell(r.standardized, |x| format!("{x:+.2}"));
         let verdict = verdict(r, welch_holm[i]);
         writeln!(
             md,
@@ -544,14 +514,14 @@ fn write_comparisons(
             pair.treatment,
             pair.control,
             r.pairs,
-            signed(r.diff),
+            cell(r.diff, |x| format!("{x:+.1}")),
             interval(r.welch_half),
             p(r.welch_p),
             p(welch_holm[i]),
             interval(r.paired_half),
             p(r.paired_p),
             p(paired_holm[i]),
-            signed(r.detectable).trim_start_matches('+'),
+            cell(r.detectable, |x| format!("{x:.1}")),
         )?;
         writeln!(
             csv,
@@ -589,9 +559,9 @@ struct Diagnostics {
     argmax_last_tenth: f64,
 }
 
+/// The mean of `xs` (NaN for none).
 fn mean_of(xs: impl Iterator<Item = f64>) -> f64 {
-    let (sum, n) = xs.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    if n == 0 { f64::NAN } else { sum / n as f64 }
+    mean_var(&xs.collect::<Vec<_>>()).0
 }
 
 /// `None` for a run with no episode after a switch, or whose advisor never acted (st-reset).

@@ -81,6 +81,18 @@ pub struct Manifest {
 }
 
 impl Manifest {
+    /// The labels of the experiment's methods, each once, in the spec's order: a label's place
+    /// is its colour in every panel and figure.
+    pub fn labels(&self) -> Vec<&str> {
+        let mut labels: Vec<&str> = Vec::new();
+        for r in &self.runs {
+            if !labels.contains(&r.run.label.as_str()) {
+                labels.push(&r.run.label);
+            }
+        }
+        labels
+    }
+
     pub fn load(dir: &Path) -> Result<Self> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path)

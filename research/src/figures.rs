@@ -58,8 +58,11 @@ fn auto_window(episodes: usize) -> usize {
     (episodes / 20).clamp(1, 50)
 }
 
-fn fmt_ci(m: f64, h: f64) -> String {
-    if h.is_finite() {
+/// A mean with its 95% half-width (the mean alone without one; nothing without a mean).
+pub(crate) fn fmt_ci(m: f64, h: f64) -> String {
+    if !m.is_finite() {
+        String::new()
+    } else if h.is_finite() {
         format!("{m:.1} ± {h:.1}")
     } else {
         format!("{m:.1}")

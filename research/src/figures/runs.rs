@@ -133,14 +133,7 @@ pub(super) type Groups = BTreeMap<String, BTreeMap<String, Group>>;
 
 pub(super) fn load(dir: &Path, include_unfinished: bool) -> Result<(Manifest, Groups)> {
     let manifest = Manifest::load(dir)?;
-    // Colours by a label's place among the experiment's labels (in the spec's order), so that
-    // a method has one colour in every panel and figure.
-    let mut labels: Vec<&str> = Vec::new();
-    for r in &manifest.runs {
-        if !labels.contains(&r.run.label.as_str()) {
-            labels.push(&r.run.label);
-        }
-    }
+    let labels = manifest.labels();
     let mut envs: Groups = BTreeMap::new();
     for r in &manifest.runs {
         let metrics = dir.join(&r.run.id).join("metrics.csv");
