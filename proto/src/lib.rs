@@ -6,7 +6,7 @@ pub mod v1 {
     tonic::include_proto!("selftransfer.v1");
 }
 
-/// TensorFlow's event records (scalar summaries only).
+/// The TensorFlow event records that TensorBoard's scalars, text and restart marks need.
 pub mod tensorboard {
     tonic::include_proto!("tensorboard");
 }
