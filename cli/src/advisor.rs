@@ -21,7 +21,8 @@ pub struct AdvisorArgs {
     /// (seeded by --seed) is served as version 0 until a `LoadAdvisor` replaces it.
     #[arg(long, alias = "advisor")]
     snapshot: Option<PathBuf>,
-    /// Seeds the freshly initialised actor (without --snapshot) and the answers of queries without a seed.
+    /// Seeds the freshly initialised actor (without --snapshot). Queries without a seed are
+    /// answered from seeds drawn from the OS.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Version of the advisor served at start.

@@ -11,9 +11,9 @@ Observations, means and log standard deviations are numpy arrays or lists: 1-D f
 squashed into [-1, 1] (`scale_action` maps them onto `info().action_low/high`).
 `AsyncAdvisorClient` is the same client for asyncio (grpc.aio).
 
-Errors raise `AdvisorError` with the gRPC status code (INVALID_ARGUMENT for wrong shapes or
-NaN, OUT_OF_RANGE for too many candidates, UNAUTHENTICATED for LoadAdvisor without the admin
-token, ...), after gRPC's own retries of UNAVAILABLE and RESOURCE_EXHAUSTED. Rows of the wrong
+Errors raise `AdvisorError` with the gRPC status code (INVALID_ARGUMENT for NaN or
+infinite values, OUT_OF_RANGE for too many candidates, UNAUTHENTICATED for LoadAdvisor
+without the admin token, ...), after gRPC's own retries of UNAVAILABLE and RESOURCE_EXHAUSTED. Rows of the wrong
 width raise ValueError before anything is sent.
 """
 from ._common import (METHODS, SOURCES, Actions, AdvisorError, Info, Intersection, Loaded,
