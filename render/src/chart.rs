@@ -373,7 +373,12 @@ where
         .iter()
         .map(|b| {
             LegendEntry::line(
-                &format!("{} ({} seeds)", b.label, b.seeds),
+                &format!(
+                    "{} ({} seed{})",
+                    b.label,
+                    b.seeds,
+                    if b.seeds == 1 { "" } else { "s" }
+                ),
                 color(b.color).to_rgba(),
             )
         })
