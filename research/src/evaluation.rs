@@ -25,7 +25,7 @@ use std::str::FromStr;
 use anyhow::{Result, bail};
 
 use crate::experiment::Manifest;
-use crate::figures::fmt_ci;
+use crate::figures::{fmt_ci, fmt_ci_digits};
 use crate::stats::{
     bootstrap_mean_ci95, holm, mean_ci95, mean_var, paired_detectable_effect, paired_t, welch,
 };
@@ -618,13 +618,7 @@ fn write_diagnostics(md: &mut String, envs: &BTreeMap<String, Vec<Method>>) -> R
                     .filter(|x| x.is_finite())
                     .collect();
                 let (mean, half) = mean_ci95(&xs);
-                if xs.is_empty() {
-                    String::new()
-                } else if half.is_finite() {
-                    format!("{mean:.3} ± {half:.3}")
-                } else {
-                    format!("{mean:.3}")
-                }
+                fmt_ci_digits(mean, half, 3)
             };
             rows.push(format!(
                 "| {env} | {} | {} | {} | {} | {} | {} | {} |",

@@ -58,14 +58,20 @@ fn auto_window(episodes: usize) -> usize {
     (episodes / 20).clamp(1, 50)
 }
 
-/// A mean with its 95% half-width (the mean alone without one; nothing without a mean).
+/// A mean with its 95% half-width, to one decimal (see [`fmt_ci_digits`]).
 pub(crate) fn fmt_ci(m: f64, h: f64) -> String {
+    fmt_ci_digits(m, h, 1)
+}
+
+/// A mean with its 95% half-width to `digits` decimals (the mean alone without a half-width;
+/// nothing without a mean).
+pub(crate) fn fmt_ci_digits(m: f64, h: f64, digits: usize) -> String {
     if !m.is_finite() {
         String::new()
     } else if h.is_finite() {
-        format!("{m:.1} ± {h:.1}")
+        format!("{m:.digits$} ± {h:.digits$}")
     } else {
-        format!("{m:.1}")
+        format!("{m:.digits$}")
     }
 }
 
