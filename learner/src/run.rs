@@ -141,16 +141,20 @@ impl Trainer {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         selftransfer_policy::io::write_atomic(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
 
-        if cfg.threads > 0 {
-            tch::set_num_threads(cfg.threads as i32);
-        }
+        let mut sac_cfg = cfg.sac.clone();
+        selftransfer_sac::set_update_threads(&mut sac_cfg, cfg.threads);
+        tracing::info!(
+            chains = sac_cfg.chains.name(),
+            threads = tch::get_num_threads(),
+            "updates: the policy and critic chains, libtorch threads per chain"
+        );
         let device = parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
         let spec = selftransfer_envs::make(&cfg.env)?.spec().clone();
         let scale = ActionScale::new(
             spec.action_space.low.clone(),
             spec.action_space.high.clone(),
         );
-        let mut learner = Learner::new(cfg.sac.clone(), spec.obs_dim(), scale, cfg.seed, device);
+        let mut learner = Learner::new(sac_cfg, spec.obs_dim(), scale, cfg.seed, device);
         if cfg.method == crate::config::Method::Dpd {
             learner.distiller = Some(selftransfer_sac::Distiller::new(
                 cfg.dpd.clone(),

@@ -10,6 +10,9 @@ use selftransfer_sac::{Learner, SacConfig, Transition};
 use tch::Device;
 
 pub struct SacBench {
+    /// libtorch threads of the updates (0: one per core).
+    pub threads: usize,
+    pub chains: selftransfer_sac::Chains,
     pub precision: selftransfer_policy::Precision,
     pub backward: selftransfer_sac::Backward,
     pub obs_dim: usize,
@@ -21,15 +24,17 @@ pub struct SacBench {
 
 /// Fills a replay buffer with random transitions and times gradient updates only.
 pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
-    let cfg = SacConfig {
+    let mut cfg = SacConfig {
         batch_size: b.batch_size,
         buffer_size: 100_000,
         update_after: 0,
         precision: b.precision,
         backward: b.backward,
+        chains: b.chains,
         ..SacConfig::default()
     };
     cfg.validate().map_err(anyhow::Error::msg)?;
+    selftransfer_sac::set_update_threads(&mut cfg, b.threads);
     let scale = ActionScale::new(vec![-1.0; b.act_dim], vec![1.0; b.act_dim]);
     let mut learner = Learner::new(cfg, b.obs_dim, scale, 0, Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
@@ -72,7 +77,9 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "act_dim": b.act_dim,
         "batch_size": b.batch_size,
         "hidden": [256, 256],
+        // libtorch threads of each chain's thread.
         "threads": tch::get_num_threads(),
+        "chains": if learner.sac.parallel_chains() { "parallel" } else { "serial" },
         // What the learner ran with, not what was asked for.
         "precision": learner.sac.config.precision,
         "backward": if learner.sac.manual_backward() { "manual" } else { "autograd" },

@@ -121,6 +121,10 @@ pub struct SacBenchArgs {
     /// Gradients: auto (manual on the CPU), manual or autograd.
     #[arg(long, default_value = "auto")]
     pub backward: selftransfer_sac::Backward,
+    /// The update's policy and critic chains: auto (side by side with at least two threads),
+    /// serial or parallel (side by side, each with half of the threads).
+    #[arg(long, default_value_t = selftransfer_sac::SacConfig::default().chains)]
+    pub chains: selftransfer_sac::Chains,
     /// Accepted for symmetry with the other benches; output is always JSON.
     #[arg(long)]
     pub json: bool,
@@ -192,10 +196,9 @@ fn bench_envs(args: EnvsBenchArgs) -> Result<()> {
 }
 
 fn bench_sac(args: SacBenchArgs) -> Result<()> {
-    if args.threads > 0 {
-        tch::set_num_threads(args.threads as i32);
-    }
     let result = micro::sac(&micro::SacBench {
+        threads: args.threads,
+        chains: args.chains,
         obs_dim: args.obs_dim,
         act_dim: args.act_dim,
         batch_size: args.batch_size,

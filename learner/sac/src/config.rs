@@ -82,6 +82,103 @@ pub struct SacConfig {
     /// learner/src/grads.rs), `autograd` (libtorch's), or `auto` (manual on the CPU, autograd
     /// on accelerators). Both give the same gradients up to rounding.
     pub backward: Backward,
+    /// How the two chains of a hand-written update (the policy chain and the critic chain,
+    /// learner/sac/src/grads.rs) use the cores: `serial` (one after the other, every product on
+    /// all of the update's libtorch threads), `parallel` (side by side on two threads, each with
+    /// half of them) or `auto` (parallel when the update has at least two libtorch threads and
+    /// the CPUs are not SMT siblings). A run's config keeps `auto` beside its `threads`; the
+    /// run's log says what it resolved to.
+    pub chains: Chains,
+}
+
+/// How an update's two chains share the cores (see [`SacConfig::chains`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Chains {
+    #[default]
+    Auto,
+    Serial,
+    Parallel,
+}
+
+impl Chains {
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Serial => "serial",
+            Self::Parallel => "parallel",
+        }
+    }
+
+    /// `auto` made definite for an update with `threads` libtorch threads on this machine.
+    pub fn resolve(self, threads: usize) -> Chains {
+        self.resolve_on(threads, cores_are_shared())
+    }
+
+    /// `auto` is parallel with two threads or more, unless the CPUs are SMT siblings (two
+    /// hardware threads of one core), where two chains multiplying matrices side by side slow
+    /// each other down: on a 2-vCPU Intel Xeon two single-threaded updates side by side each ran
+    /// at 0.73-0.82 of their speed alone, and two chains side by side took 150-224 updates/s
+    /// against 247-326 one after the other.
+    fn resolve_on(self, threads: usize, smt: bool) -> Chains {
+        match self {
+            Self::Auto if threads >= 2 && !smt => Self::Parallel,
+            Self::Auto => Self::Serial,
+            definite => definite,
+        }
+    }
+
+    /// The libtorch threads of each chain's thread when the update has `threads` in all.
+    pub fn threads_per_chain(self, threads: usize) -> usize {
+        match self.resolve(threads) {
+            Self::Parallel => (threads / 2).max(1),
+            _ => threads,
+        }
+    }
+}
+
+/// Whether this machine's CPUs share cores (SMT: `thread_siblings_list` of a CPU names more
+/// than one). Unknown (no sysfs) counts as not shared.
+fn cores_are_shared() -> bool {
+    static SHARED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *SHARED.get_or_init(|| {
+        std::fs::read_to_string("/sys/devices/system/cpu/cpu0/topology/thread_siblings_list")
+            .is_ok_and(|list| list.trim().contains([',', '-']))
+    })
+}
+
+/// Gives an agent's updates `threads` libtorch threads (0: libtorch's default, one per core),
+/// split between the two chains' threads where they run side by side, and resolves
+/// `cfg.chains` for them. Call it on the thread that will update, before the agent is made.
+pub fn set_update_threads(cfg: &mut SacConfig, threads: usize) {
+    let threads = if threads > 0 {
+        threads
+    } else {
+        tch::get_num_threads().max(1) as usize
+    };
+    cfg.chains = cfg.chains.resolve(threads);
+    tch::set_num_threads(cfg.chains.threads_per_chain(threads) as i32);
+}
+
+impl std::fmt::Display for Chains {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Chains {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "serial" => Ok(Self::Serial),
+            "parallel" => Ok(Self::Parallel),
+            _ => Err(format!(
+                "unknown chains {s:?}: expected auto, serial or parallel"
+            )),
+        }
+    }
 }
 
 /// How an update's gradients are computed (see [`SacConfig::backward`]).
@@ -144,6 +241,7 @@ impl SacConfig {
             adam_eps: 1e-8,
             precision: Precision::Auto,
             backward: Backward::Auto,
+            chains: Chains::Auto,
         };
         match preset {
             Preset::Sb3 => sb3,
@@ -223,6 +321,27 @@ mod tests {
         assert_eq!(sb3.random_steps, 100);
         assert_eq!(paper.target_entropy(3), -3.0);
         assert!(paper.validate().is_ok() && sb3.validate().is_ok());
+    }
+
+    #[test]
+    fn auto_chains_run_side_by_side_only_with_two_unshared_cores_or_more() {
+        assert_eq!(Chains::Auto.resolve_on(1, false), Chains::Serial);
+        assert_eq!(Chains::Auto.resolve_on(2, false), Chains::Parallel);
+        assert_eq!(Chains::Auto.resolve_on(2, true), Chains::Serial);
+        assert_eq!(Chains::Serial.resolve_on(8, false), Chains::Serial);
+        assert_eq!(Chains::Parallel.resolve_on(1, true), Chains::Parallel);
+        // Side by side, each chain gets half of the threads (at least one).
+        assert_eq!(Chains::Parallel.threads_per_chain(2), 1);
+        assert_eq!(Chains::Parallel.threads_per_chain(5), 2);
+        assert_eq!(Chains::Parallel.threads_per_chain(1), 1);
+        assert_eq!(Chains::Serial.threads_per_chain(4), 4);
+        assert_eq!("parallel".parse::<Chains>(), Ok(Chains::Parallel));
+        assert!(
+            "both"
+                .parse::<Chains>()
+                .unwrap_err()
+                .contains("auto, serial or parallel")
+        );
     }
 
     #[test]

@@ -32,6 +32,8 @@ use selftransfer_policy::distribution::LOG_SQRT_2PI;
 use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Kind, Tensor};
 
+use std::sync::mpsc;
+
 use crate::Batch;
 
 /// Per-parameter gradients (in the order of each network's `FlatParams`) and the scalars the
@@ -152,15 +154,18 @@ fn critic_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     b.baddbmm(h, w, 1, 1)
 }
 
-/// The gradients of one update: the policy chain, then the critic chain. (Run side by side on
-/// two threads with one libtorch thread each, they took 150-224 updates/s against 247-326 for
-/// this order with two libtorch threads, on a 2-vCPU Intel Xeon: its two cores slow each other
-/// down by a third when both multiply matrices.)
-pub(crate) fn gradients(inp: &Inputs) -> Gradients {
-    let (policy, critic) = tch::no_grad(|| {
-        let (policy, samples) = policy_chain(inp);
-        (policy, critic_chain(inp, &samples))
-    });
+/// The gradients of one update: the policy chain, then the critic chain, or both at once when a
+/// `ChainWorker` is given (`SacConfig::chains`).
+pub(crate) fn gradients(inp: &Inputs, worker: Option<&ChainWorker>) -> Gradients {
+    let (policy, critic) = match worker {
+        Some(worker) => parallel_chains(inp, worker),
+        None => tch::no_grad(|| {
+            let mut next = None;
+            let policy = policy_chain(inp, |n| next = Some(n));
+            let critic = critic_chain(&CriticInputs::of(inp), || next.take().expect("sent"));
+            (policy, critic)
+        }),
+    };
     Gradients {
         actor: policy.grads,
         critic: critic.grads,
@@ -171,16 +176,111 @@ pub(crate) fn gradients(inp: &Inputs) -> Gradients {
     }
 }
 
+/// The thread that runs the critic chain of parallel updates, one per agent for its lifetime
+/// (libtorch and MKL keep per-thread state, so it is not made anew for each update).
+pub(crate) struct ChainWorker {
+    jobs: Option<mpsc::Sender<Box<dyn FnOnce() + Send>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ChainWorker {
+    pub(crate) fn start() -> ChainWorker {
+        let (jobs, queue) = mpsc::channel::<Box<dyn FnOnce() + Send>>();
+        let thread = std::thread::Builder::new()
+            .name("sac-critic-chain".into())
+            .spawn(move || {
+                for job in queue {
+                    job();
+                }
+            })
+            .expect("starting the critic chain's thread");
+        ChainWorker {
+            jobs: Some(jobs),
+            thread: Some(thread),
+        }
+    }
+
+    /// Runs `f` on the worker; its result arrives on the returned channel (which closes
+    /// without one if `f` panics).
+    fn spawn<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> mpsc::Receiver<T> {
+        let (tx, rx) = mpsc::sync_channel(1);
+        let job = Box::new(move || {
+            let _ = tx.send(f());
+        });
+        self.jobs
+            .as_ref()
+            .expect("a running worker")
+            .send(job)
+            .expect("the critic chain's thread is alive");
+        rx
+    }
+}
+
+impl Drop for ChainWorker {
+    fn drop(&mut self) {
+        drop(self.jobs.take());
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The two chains at once: the critic chain on the worker, which starts with the critics at
+/// `(s, a)` while this thread runs the actor, and takes `a'` from it through a channel.
+/// Both chains use the libtorch threads each thread has (`SacConfig::chains` halves them).
+fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut) {
+    // Handles of the worker's own (a `Tensor` is `Send`, not `Sync`).
+    let shallow = |layers: &[(Tensor, Tensor)]| -> Vec<(Tensor, Tensor)> {
+        layers
+            .iter()
+            .map(|(w, b)| (w.shallow_clone(), b.shallow_clone()))
+            .collect()
+    };
+    let (critic, target) = (shallow(inp.critic), shallow(inp.target));
+    let batch = inp.batch.shallow_clone();
+    let (alpha, gamma) = (inp.alpha, inp.gamma);
+    let (next_tx, next_rx) = mpsc::sync_channel::<NextSamples>(1);
+    let critic_out = worker.spawn(move || {
+        tch::no_grad(|| {
+            let ci = CriticInputs {
+                critic: &critic,
+                target: &target,
+                batch: &batch,
+                alpha,
+                gamma,
+            };
+            critic_chain(&ci, || next_rx.recv().expect("the policy chain sends a'"))
+        })
+    });
+    let policy = tch::no_grad(|| {
+        policy_chain(inp, |n| {
+            next_tx.send(n).expect("the critic chain waits for a'")
+        })
+    });
+    let critic = critic_out.recv().expect("the critic chain failed");
+    (policy, critic)
+}
+
 struct PolicyOut {
     grads: Vec<Tensor>,
     mean_log_pi: f64,
     loss: f64,
 }
 
+/// What the critic chain's target takes from the actor: `a' = tanh u'` (`[B, d]`) and
+/// `log pi(a'|s')` (`[B]`).
+struct NextSamples {
+    y: Vec<f32>,
+    log_pi: Vec<f32>,
+}
+
 /// The policy chain: the actor over `[s; s']`, the critics at `(s, a~)`, and the backward pass
-/// of `L_pi` to the actor's parameters. Also returns the squashed samples of all `2B` rows: the
-/// critic chain's target uses those of `s'` (rows `B..2B`).
-fn policy_chain(inp: &Inputs) -> (PolicyOut, Squashed) {
+/// of `L_pi` to the actor's parameters. `send_next` gets the squashed samples of the `s'` rows
+/// (the critic chain's target) as soon as the actor's forward pass has made them.
+fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut {
     let (obs, next_obs) = (&inp.batch.obs, &inp.batch.next_obs);
     let b = obs.size()[0] as usize;
     let d = inp.noise.len() / (2 * b);
@@ -188,6 +288,10 @@ fn policy_chain(inp: &Inputs) -> (PolicyOut, Squashed) {
 
     let acts = forward_keep(Tensor::cat(&[obs, next_obs], 0), inp.actor, actor_linear);
     let sq = squash(&values(acts.last().unwrap()), inp.noise, d);
+    send_next(NextSamples {
+        y: sq.y[b * d..].to_vec(),
+        log_pi: sq.log_pi[b..].to_vec(),
+    });
 
     // min_j Q_j(s, a~), and dL_pi/dQ_j = -1/B on the smaller critic (split evenly on a
     // tie, as autograd's amin does).
@@ -257,12 +361,11 @@ fn policy_chain(inp: &Inputs) -> (PolicyOut, Squashed) {
         }
     }
     let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-    let out = PolicyOut {
+    PolicyOut {
         grads,
         mean_log_pi,
         loss: loss / b as f64,
-    };
-    (out, sq)
+    }
 }
 
 struct CriticOut {
@@ -271,10 +374,31 @@ struct CriticOut {
     q_mean: f64,
 }
 
+/// What the critic chain reads (its own handles, so that it can run on another thread).
+struct CriticInputs<'a> {
+    critic: &'a [(Tensor, Tensor)],
+    target: &'a [(Tensor, Tensor)],
+    batch: &'a Batch,
+    alpha: f64,
+    gamma: f64,
+}
+
+impl<'a> CriticInputs<'a> {
+    fn of(inp: &Inputs<'a>) -> Self {
+        CriticInputs {
+            critic: inp.critic,
+            target: inp.target,
+            batch: inp.batch,
+            alpha: inp.alpha,
+            gamma: inp.gamma,
+        }
+    }
+}
+
 /// The critic chain: the critics at `(s, a)`, the Bellman target from the policy chain's `a'`
-/// (`samples`' rows `B..2B`),
-/// and the backward pass of `L_Q` to the critics' parameters.
-fn critic_chain(inp: &Inputs, samples: &Squashed) -> CriticOut {
+/// (`next`, asked for only after the critics' forward pass), and the backward pass of `L_Q` to
+/// the critics' parameters.
+fn critic_chain(inp: &CriticInputs, next: impl FnOnce() -> NextSamples) -> CriticOut {
     let batch = inp.batch;
     let b = batch.reward.size()[0] as usize;
     let d = batch.action.size()[1] as usize;
@@ -289,7 +413,8 @@ fn critic_chain(inp: &Inputs, samples: &Squashed) -> CriticOut {
     let q = values(acts.last().unwrap()); // [2, B]
 
     // y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
-    let a_next = Tensor::from_slice(&samples.y[b * d..]).view([b as i64, d as i64]);
+    let samples = next();
+    let a_next = Tensor::from_slice(&samples.y).view([b as i64, d as i64]);
     let q_next = values(
         forward_keep(
             expand(Tensor::cat(&[&batch.next_obs, &a_next], 1)),
@@ -305,7 +430,7 @@ fn critic_chain(inp: &Inputs, samples: &Squashed) -> CriticOut {
     let mut dq = vec![0.0f32; 2 * b];
     let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
     for i in 0..b {
-        let soft_v = q_next[i].min(q_next[b + i]) - alpha * samples.log_pi[b + i];
+        let soft_v = q_next[i].min(q_next[b + i]) - alpha * samples.log_pi[i];
         let y = reward[i] + gamma * (1.0 - done[i]) * soft_v;
         for j in 0..2 {
             let err = q[j * b + i] - y;

@@ -16,7 +16,7 @@ mod sac;
 mod self_transfer;
 
 pub use adam::Adam;
-pub use config::{Backward, Preset, SacConfig};
+pub use config::{Backward, Chains, Preset, SacConfig, set_update_threads};
 pub use critic::TwinCritic;
 pub use dpd::{DistillStats, Distiller, DpdConfig, StudentQ, TeacherBatch};
 pub use learner::{Counters, Learner};

@@ -25,6 +25,19 @@ pub struct Batch {
     pub terminated: Tensor,
 }
 
+impl Batch {
+    /// New handles to the same tensors (for another thread: a `Tensor` is `Send`, not `Sync`).
+    pub fn shallow_clone(&self) -> Batch {
+        Batch {
+            obs: self.obs.shallow_clone(),
+            action: self.action.shallow_clone(),
+            reward: self.reward.shallow_clone(),
+            next_obs: self.next_obs.shallow_clone(),
+            terminated: self.terminated.shallow_clone(),
+        }
+    }
+}
+
 pub struct ReplayBuffer {
     pub obs_dim: usize,
     pub act_dim: usize,

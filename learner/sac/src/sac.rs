@@ -21,7 +21,7 @@ use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_se
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::ScalarAdam;
-use crate::{Adam, Backward, Batch, SacConfig, TwinCritic, grads};
+use crate::{Adam, Backward, Batch, Chains, SacConfig, TwinCritic, grads};
 
 /// Scalars of one update (read back only when asked for: each costs a synchronisation).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -48,6 +48,16 @@ pub struct Sac {
     target_entropy: f64,
     /// Staging for the reparameterisation noise of one update.
     noise: Vec<f32>,
+    /// The critic chain's thread, when updates run their two chains side by side.
+    chain_worker: Option<grads::ChainWorker>,
+}
+
+/// Whether updates with `backward` on `device` use the hand-written gradients (`grads.rs`).
+fn is_manual(backward: Backward, device: Device) -> bool {
+    match backward {
+        Backward::Autograd => false,
+        Backward::Manual | Backward::Auto => device == Device::Cpu,
+    }
 }
 
 impl Sac {
@@ -82,7 +92,13 @@ impl Sac {
                 .shallow_clone()
                 .copy_(&critic.params.flat)
         });
+        // Side by side only where the gradients are the hand-written ones. `auto` is resolved
+        // by whoever sets the libtorch threads (`Chains::resolve`); left unresolved, it is serial.
+        let chain_worker = (is_manual(config.backward, device)
+            && config.chains == Chains::Parallel)
+            .then(grads::ChainWorker::start);
         Self {
+            chain_worker,
             actor_opt: Adam::new(&actor.params.flat, config.actor_lr, config.adam_eps),
             critic_opt: Adam::new(&critic.params.flat, config.critic_lr, config.adam_eps),
             alpha_opt: ScalarAdam::default(),
@@ -111,11 +127,12 @@ impl Sac {
 
     /// Whether updates use the hand-written gradients (`grads.rs`) rather than autograd.
     pub fn manual_backward(&self) -> bool {
-        match self.config.backward {
-            Backward::Manual => self.actor.device() == Device::Cpu,
-            Backward::Autograd => false,
-            Backward::Auto => self.actor.device() == Device::Cpu,
-        }
+        is_manual(self.config.backward, self.actor.device())
+    }
+
+    /// Whether updates run their two chains side by side (`SacConfig::chains`).
+    pub fn parallel_chains(&self) -> bool {
+        self.chain_worker.is_some()
     }
 
     /// One gradient update of critics, actor and temperature, then the Polyak step.
@@ -130,15 +147,18 @@ impl Sac {
         let alpha = self.alpha();
         let g = if self.manual_backward() {
             let precision = self.config.precision;
-            grads::gradients(&grads::Inputs {
-                actor: &self.actor.layers_as(precision),
-                critic: &self.critic.layers_as(precision),
-                target: &self.critic_target.layers_as(precision),
-                batch,
-                noise: &self.noise,
-                alpha,
-                gamma: self.config.gamma,
-            })
+            grads::gradients(
+                &grads::Inputs {
+                    actor: &self.actor.layers_as(precision),
+                    critic: &self.critic.layers_as(precision),
+                    target: &self.critic_target.layers_as(precision),
+                    batch,
+                    noise: &self.noise,
+                    alpha,
+                    gamma: self.config.gamma,
+                },
+                self.chain_worker.as_ref(),
+            )
         } else {
             self.autograd_gradients(batch, alpha, want_stats)
         };
@@ -334,6 +354,7 @@ mod tests {
 
     #[test]
     fn manual_gradients_equal_autograd() {
+        let worker = grads::ChainWorker::start();
         // Several depths and action sizes; in the last case two log-std outputs are pushed
         // past the clamp (their gradient must vanish in both).
         for (case, (hidden, obs_dim, act_dim, rows)) in [
@@ -373,51 +394,57 @@ mod tests {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(case as u64);
             agent.draw_noise(rows as i64, &mut rng);
             let auto = agent.autograd_gradients(&batch, agent.alpha(), true);
-            let manual = grads::gradients(&grads::Inputs {
-                actor: &agent.actor.layers_as(precision),
-                critic: &agent.critic.layers_as(precision),
-                target: &agent.critic_target.layers_as(precision),
-                batch: &batch,
-                noise: &agent.noise,
-                alpha: agent.alpha(),
-                gamma: 0.9,
-            });
-            let pairs = auto.actor.iter().zip(&manual.actor).map(|p| ("actor", p));
-            let pairs = pairs.chain(
-                auto.critic
-                    .iter()
-                    .zip(&manual.critic)
-                    .map(|p| ("critic", p)),
-            );
-            for (i, (net, (a, m))) in pairs.enumerate() {
-                assert_eq!(a.size(), m.size(), "case {case}, {net} grad {i}");
-                let scale = a.abs().max().double_value(&[]).max(1e-3);
-                let diff = (a - m).abs().max().double_value(&[]);
-                assert_eq!(m.kind(), Kind::Float);
-                assert!(
-                    diff < tol * scale,
-                    "case {case}: {net} grad {i} differs by {diff} (scale {scale})"
+            // The two chains one after the other, then side by side on the worker.
+            for worker in [None, Some(&worker)] {
+                let manual = grads::gradients(
+                    &grads::Inputs {
+                        actor: &agent.actor.layers_as(precision),
+                        critic: &agent.critic.layers_as(precision),
+                        target: &agent.critic_target.layers_as(precision),
+                        batch: &batch,
+                        noise: &agent.noise,
+                        alpha: agent.alpha(),
+                        gamma: 0.9,
+                    },
+                    worker,
                 );
-                assert!(
-                    scale > 1e-3 || net == "critic",
-                    "case {case}: {net} {i} is zero"
+                let pairs = auto.actor.iter().zip(&manual.actor).map(|p| ("actor", p));
+                let pairs = pairs.chain(
+                    auto.critic
+                        .iter()
+                        .zip(&manual.critic)
+                        .map(|p| ("critic", p)),
                 );
-            }
-            if case == 3 {
-                let head_bias = manual.actor.last().unwrap();
-                let clamped: Vec<f32> = Vec::try_from(head_bias.narrow(0, 4, 2)).unwrap();
-                assert_eq!(clamped, [0.0, 0.0], "clamped log std passes no gradient");
-            }
-            for (a, m, what) in [
-                (auto.mean_log_pi, manual.mean_log_pi, "mean log pi"),
-                (auto.critic_loss, manual.critic_loss, "critic loss"),
-                (auto.actor_loss, manual.actor_loss, "actor loss"),
-                (auto.q_mean, manual.q_mean, "q mean"),
-            ] {
-                assert!(
-                    (a - m).abs() < tol * (1.0 + a.abs()),
-                    "case {case}: {what} {a} vs {m}"
-                );
+                for (i, (net, (a, m))) in pairs.enumerate() {
+                    assert_eq!(a.size(), m.size(), "case {case}, {net} grad {i}");
+                    let scale = a.abs().max().double_value(&[]).max(1e-3);
+                    let diff = (a - m).abs().max().double_value(&[]);
+                    assert_eq!(m.kind(), Kind::Float);
+                    assert!(
+                        diff < tol * scale,
+                        "case {case}: {net} grad {i} differs by {diff} (scale {scale})"
+                    );
+                    assert!(
+                        scale > 1e-3 || net == "critic",
+                        "case {case}: {net} {i} is zero"
+                    );
+                }
+                if case == 3 {
+                    let head_bias = manual.actor.last().unwrap();
+                    let clamped: Vec<f32> = Vec::try_from(head_bias.narrow(0, 4, 2)).unwrap();
+                    assert_eq!(clamped, [0.0, 0.0], "clamped log std passes no gradient");
+                }
+                for (a, m, what) in [
+                    (auto.mean_log_pi, manual.mean_log_pi, "mean log pi"),
+                    (auto.critic_loss, manual.critic_loss, "critic loss"),
+                    (auto.actor_loss, manual.actor_loss, "actor loss"),
+                    (auto.q_mean, manual.q_mean, "q mean"),
+                ] {
+                    assert!(
+                        (a - m).abs() < tol * (1.0 + a.abs()),
+                        "case {case}: {what} {a} vs {m}"
+                    );
+                }
             }
         }
     }
@@ -483,6 +510,57 @@ mod tests {
             );
         }
         assert!((a.log_alpha - m.log_alpha).abs() < 1e-5);
+    }
+
+    #[test]
+    fn parallel_chains_update_like_serial_ones() {
+        // Same seed, same data: the chains side by side compute the same products as one after
+        // the other, so 30 updates leave the same weights (up to the products' rounding).
+        let run = |chains: Chains| {
+            let cfg = SacConfig {
+                hidden: vec![16, 16],
+                chains,
+                ..SacConfig::default()
+            };
+            let mut agent = Sac::new(
+                cfg,
+                3,
+                ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
+                5,
+                Device::Cpu,
+            );
+            // `auto` left unresolved runs serially.
+            assert_eq!(agent.parallel_chains(), chains == Chains::Parallel);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            for k in 0..30 {
+                agent.update(&random_batch(32, 3, 2, k), &mut rng, false);
+            }
+            agent
+        };
+        let (s, p) = (run(Chains::Serial), run(Chains::Parallel));
+        let a = run(Chains::Auto);
+        for (x, y, z) in [
+            (
+                &s.actor.params.flat,
+                &p.actor.params.flat,
+                &a.actor.params.flat,
+            ),
+            (
+                &s.critic.params.flat,
+                &p.critic.params.flat,
+                &a.critic.params.flat,
+            ),
+            (
+                &s.critic_target.params.flat,
+                &p.critic_target.params.flat,
+                &a.critic_target.params.flat,
+            ),
+        ] {
+            let diff = (x - y).abs().max().double_value(&[]);
+            assert!(diff < 1e-4, "serial and parallel weights differ by {diff}");
+            assert!(x.equal(z), "auto (serial) differs from serial");
+        }
+        assert!((s.log_alpha - p.log_alpha).abs() < 1e-6);
     }
 
     #[test]
