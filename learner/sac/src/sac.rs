@@ -449,44 +449,43 @@ mod tests {
         }
     }
 
+    /// An agent with 16x16 networks for 3-D observations and 2-D actions, seed 5.
+    fn small_agent(cfg: SacConfig) -> Sac {
+        let cfg = SacConfig {
+            hidden: vec![16, 16],
+            ..cfg
+        };
+        Sac::new(
+            cfg,
+            3,
+            ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
+            5,
+            Device::Cpu,
+        )
+    }
+
+    /// `agent` after 30 updates on fixed random batches.
+    fn thirty_updates(mut agent: Sac) -> Sac {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for k in 0..30 {
+            agent.update(&random_batch(32, 3, 2, k), &mut rng, false);
+        }
+        agent
+    }
+
     #[test]
     fn manual_and_autograd_updates_train_alike() {
         // Same seed, same data: after 30 updates both paths hold nearly the same weights.
         let run = |backward: Backward| {
-            let cfg = SacConfig {
-                hidden: vec![16, 16],
+            let agent = small_agent(SacConfig {
                 backward,
                 ..SacConfig::default()
-            };
-            let mut agent = Sac::new(
-                cfg,
-                3,
-                ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
-                5,
-                Device::Cpu,
-            );
+            });
             assert_eq!(agent.manual_backward(), backward == Backward::Manual);
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-            for k in 0..30 {
-                agent.update(&random_batch(32, 3, 2, k), &mut rng, false);
-            }
-            agent
-        };
-        let run_none = || {
-            let cfg = SacConfig {
-                hidden: vec![16, 16],
-                ..SacConfig::default()
-            };
-            Sac::new(
-                cfg,
-                3,
-                ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
-                5,
-                Device::Cpu,
-            )
+            thirty_updates(agent)
         };
         let (a, m) = (run(Backward::Autograd), run(Backward::Manual));
-        let init = run_none();
+        let init = small_agent(SacConfig::default());
         for (x, y, x0) in [
             (
                 &a.actor.params.flat,
@@ -517,48 +516,28 @@ mod tests {
         // Same seed, same data: the chains side by side compute the same products as one after
         // the other, so 30 updates leave the same weights (up to the products' rounding).
         let run = |chains: Chains| {
-            let cfg = SacConfig {
-                hidden: vec![16, 16],
+            let agent = small_agent(SacConfig {
                 chains,
                 ..SacConfig::default()
-            };
-            let mut agent = Sac::new(
-                cfg,
-                3,
-                ActionScale::new(vec![-1.0; 2], vec![1.0; 2]),
-                5,
-                Device::Cpu,
-            );
+            });
             // `auto` left unresolved runs serially.
             assert_eq!(agent.parallel_chains(), chains == Chains::Parallel);
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-            for k in 0..30 {
-                agent.update(&random_batch(32, 3, 2, k), &mut rng, false);
-            }
-            agent
+            thirty_updates(agent)
         };
         let (s, p) = (run(Chains::Serial), run(Chains::Parallel));
         let a = run(Chains::Auto);
-        for (x, y, z) in [
-            (
-                &s.actor.params.flat,
-                &p.actor.params.flat,
-                &a.actor.params.flat,
-            ),
-            (
-                &s.critic.params.flat,
-                &p.critic.params.flat,
-                &a.critic.params.flat,
-            ),
-            (
-                &s.critic_target.params.flat,
-                &p.critic_target.params.flat,
-                &a.critic_target.params.flat,
-            ),
-        ] {
-            let diff = (x - y).abs().max().double_value(&[]);
+        // Actor, critics, target critics.
+        let weights = |agent: &Sac| {
+            [
+                agent.actor.params.flat.shallow_clone(),
+                agent.critic.params.flat.shallow_clone(),
+                agent.critic_target.params.flat.shallow_clone(),
+            ]
+        };
+        for ((x, y), z) in weights(&s).iter().zip(weights(&p)).zip(weights(&a)) {
+            let diff = (x - &y).abs().max().double_value(&[]);
             assert!(diff < 1e-4, "serial and parallel weights differ by {diff}");
-            assert!(x.equal(z), "auto (serial) differs from serial");
+            assert!(x.equal(&z), "auto (serial) differs from serial");
         }
         assert!((s.log_alpha - p.log_alpha).abs() < 1e-6);
     }
