@@ -421,7 +421,7 @@ pub struct SacArgs {
     pub backward: Option<selftransfer_sac::Backward>,
     #[serde(skip_serializing_if = "Option::is_none")]
     #[arg(long, help_heading = "SAC", help = by_preset(
-        "How an update's policy and critic chains use the cores: auto (side by side when --threads gives at least two), serial or parallel (side by side, each with half of the threads)",
+        "How an update's policy and critic chains use the cores: auto (side by side when --threads gives at least two on cores that are not SMT siblings), serial or parallel (side by side, each with half of the threads)",
         |c| c.chains.name().to_string(),
     ))]
     pub chains: Option<selftransfer_sac::Chains>,

@@ -121,8 +121,9 @@ pub struct SacBenchArgs {
     /// Gradients: auto (manual on the CPU), manual or autograd.
     #[arg(long, default_value = "auto")]
     pub backward: selftransfer_sac::Backward,
-    /// The update's policy and critic chains: auto (side by side with at least two threads),
-    /// serial or parallel (side by side, each with half of the threads).
+    /// The update's policy and critic chains: auto (side by side with at least two threads on
+    /// cores that are not SMT siblings), serial or parallel (side by side, each with half of
+    /// the threads).
     #[arg(long, default_value_t = selftransfer_sac::SacConfig::default().chains)]
     pub chains: selftransfer_sac::Chains,
     /// Accepted for symmetry with the other benches; output is always JSON.

@@ -10,7 +10,8 @@
 //! The work splits into two chains that share nothing but the weights and `a'`: the policy
 //! chain (one actor pass over `[s; s']`, the critics at `(s, a~)`, `L_pi`'s backward through
 //! the critics' inputs to the actor's parameters) and the critic chain (the critics at `(s, a)`,
-//! the targets at `(s', a')`, `L_Q`'s backward to the critics' parameters).
+//! the targets at `(s', a')`, `L_Q`'s backward to the critics' parameters), run one after the
+//! other or side by side (`SacConfig::chains`).
 //!
 //! With `u = mean + std eps`, `y = tanh u` and
 //! `log pi = sum_k (-eps_k^2/2 - log std_k - log sqrt(2 pi) - log(1 - y_k^2))`
@@ -28,11 +29,11 @@
 //! `dL_Q / dQ_j(s_b, a_b) = (Q_j - y_b) / B`. A test in `sac.rs` checks every gradient against
 //! autograd's.
 
+use std::sync::mpsc;
+
 use selftransfer_policy::distribution::LOG_SQRT_2PI;
 use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Kind, Tensor};
-
-use std::sync::mpsc;
 
 use crate::Batch;
 
@@ -230,7 +231,7 @@ impl Drop for ChainWorker {
 
 /// The two chains at once: the critic chain on the worker, which starts with the critics at
 /// `(s, a)` while this thread runs the actor, and takes `a'` from it through a channel.
-/// Both chains use the libtorch threads each thread has (`SacConfig::chains` halves them).
+/// Both chains use the libtorch threads each thread has (`set_update_threads` halves them).
 fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut) {
     // Handles of the worker's own (a `Tensor` is `Send`, not `Sync`).
     let shallow = |layers: &[(Tensor, Tensor)]| -> Vec<(Tensor, Tensor)> {

@@ -93,7 +93,7 @@ impl Sac {
                 .copy_(&critic.params.flat)
         });
         // Side by side only where the gradients are the hand-written ones. `auto` is resolved
-        // by whoever sets the libtorch threads (`Chains::resolve`); left unresolved, it is serial.
+        // where the libtorch threads are set (`set_update_threads`); left unresolved, it is serial.
         let chain_worker = (is_manual(config.backward, device)
             && config.chains == Chains::Parallel)
             .then(grads::ChainWorker::start);
