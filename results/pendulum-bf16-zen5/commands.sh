@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# How results/pendulum-bf16-zen5 was made (PLAN.md): the spec of results/pendulum-bf16 on an AMD
+# EPYC of family 26 (Zen 5; AVX512-BF16, no AMX), two runs at a time, nothing else running.
+set -euo pipefail
+B=~/.cache/selftransfer/target/release/selftransfer
+$B experiment experiments/pendulum-bf16.toml --jobs 2 --out results/pendulum-bf16-zen5
+$B plot results/pendulum-bf16-zen5 --baseline sac --out results/pendulum-bf16-zen5/figures
