@@ -170,11 +170,12 @@ fn error_report(e: &anyhow::Error) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    // A bad SELFTRANSFER_KERNEL or SELFTRANSFER_ADVISOR_THREADS fails here, before anything
-    // starts.
+    // A bad SELFTRANSFER_KERNEL, SELFTRANSFER_ADVISOR_THREADS or SELFTRANSFER_GEMM fails here,
+    // before anything starts.
     let kernel = selftransfer_policy::describe_kernel().map_err(anyhow::Error::msg)?;
     selftransfer_policy::advisor_torch_threads().map_err(anyhow::Error::msg)?;
-    tracing::debug!("{kernel}");
+    let gemm = selftransfer_sac::describe_gemm().map_err(anyhow::Error::msg)?;
+    tracing::debug!("{kernel}; {gemm}");
     match cli.command {
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),

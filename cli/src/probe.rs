@@ -99,9 +99,10 @@ pub fn machine() -> Result<String> {
         .collect();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     Ok(format!(
-        "cpu: {model} ({cores} cores)\ncpu features: {}\n{}\nlibtorch threads: {} (advisor forward: {}, {})",
+        "cpu: {model} ({cores} cores)\ncpu features: {}\n{}\n{}\nlibtorch threads: {} (advisor forward: {}, {})",
         features.join(" "),
         selftransfer_policy::describe_kernel().map_err(anyhow::Error::msg)?,
+        selftransfer_sac::describe_gemm().map_err(anyhow::Error::msg)?,
         tch::get_num_threads(),
         selftransfer_policy::advisor_torch_threads().map_err(anyhow::Error::msg)?,
         selftransfer_policy::ADVISOR_THREADS_ENV,

@@ -146,7 +146,8 @@ impl Trainer {
         tracing::info!(
             chains = sac_cfg.chains.name(),
             threads = tch::get_num_threads(),
-            "updates: the policy and critic chains, libtorch threads per chain"
+            gemm = selftransfer_sac::Gemm::current().name(),
+            "updates: the policy and critic chains, libtorch threads per chain, f32 products' library"
         );
         let device = parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
         let spec = selftransfer_envs::make(&cfg.env)?.spec().clone();

@@ -83,6 +83,7 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         // What the learner ran with, not what was asked for.
         "precision": learner.sac.config.precision,
         "backward": if learner.sac.manual_backward() { "manual" } else { "autograd" },
+        "gemm": selftransfer_sac::Gemm::current().name(),
     }))
 }
 

@@ -36,6 +36,7 @@ use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Kind, Tensor};
 
 use crate::Batch;
+use crate::products::{self, Gemm};
 
 /// Per-parameter gradients (in the order of each network's `FlatParams`) and the scalars the
 /// update needs.
@@ -62,6 +63,8 @@ pub(crate) struct Inputs<'a> {
     pub noise: &'a [f32],
     pub alpha: f64,
     pub gamma: f64,
+    /// The library of the large f32 products (`products.rs`).
+    pub gemm: Gemm,
 }
 
 /// `ln(1 + e^x)` as PyTorch's softplus computes it (linear above 20).
@@ -147,12 +150,14 @@ fn forward_keep(
     acts
 }
 
-fn actor_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
-    b.addmm(h, &w.tr())
+/// An actor layer, `b + h w^T` (`w [out, in]`).
+fn actor_linear(gemm: Gemm) -> impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor {
+    move |h, w, b| products::addmm(gemm, b, h, &w.tr())
 }
 
-fn critic_linear(h: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
-    b.baddbmm(h, w, 1, 1)
+/// Both critics' layer, `b_j + h_j w_j` (`w [2, in, out]`).
+fn critic_linear(gemm: Gemm) -> impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor {
+    move |h, w, b| products::baddbmm(gemm, b, h, w)
 }
 
 /// The gradients of one update: the policy chain, then the critic chain, or both at once when a
@@ -242,7 +247,7 @@ fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut)
     };
     let (critic, target) = (shallow(inp.critic), shallow(inp.target));
     let batch = inp.batch.shallow_clone();
-    let (alpha, gamma) = (inp.alpha, inp.gamma);
+    let (alpha, gamma, gemm) = (inp.alpha, inp.gamma, inp.gemm);
     let (next_tx, next_rx) = mpsc::sync_channel::<NextSamples>(1);
     let critic_out = worker.spawn(move || {
         tch::no_grad(|| {
@@ -252,6 +257,7 @@ fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut)
                 batch: &batch,
                 alpha,
                 gamma,
+                gemm,
             };
             critic_chain(&ci, || next_rx.recv().expect("the policy chain sends a'"))
         })
@@ -287,7 +293,12 @@ fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut 
     let d = inp.noise.len() / (2 * b);
     let (alpha, inv_b) = (inp.alpha as f32, 1.0 / b as f32);
 
-    let acts = forward_keep(Tensor::cat(&[obs, next_obs], 0), inp.actor, actor_linear);
+    let gemm = inp.gemm;
+    let acts = forward_keep(
+        Tensor::cat(&[obs, next_obs], 0),
+        inp.actor,
+        actor_linear(gemm),
+    );
     let sq = squash(&values(acts.last().unwrap()), inp.noise, d);
     send_next(NextSamples {
         y: sq.y[b * d..].to_vec(),
@@ -303,7 +314,7 @@ fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut 
             .unsqueeze(0)
             .expand([2, b as i64, -1], false),
         inp.critic,
-        critic_linear,
+        critic_linear(gemm),
     );
     let q = values(critic_acts.last().unwrap()); // [2, B]
     let mut dq = vec![0.0f32; 2 * b];
@@ -325,7 +336,7 @@ fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut 
     let mut dz = tensor(&dq, &[2, b as i64, 1], kind);
     for l in (1..inp.critic.len()).rev() {
         let w = &inp.critic[l].0;
-        dz = critic_acts[l].threshold_backward(&dz.bmm(&w.transpose(1, 2)), 0.0);
+        dz = critic_acts[l].threshold_backward(&products::bmm(gemm, &dz, &w.transpose(1, 2)), 0.0);
     }
     let w0 = &inp.critic[0].0;
     let w_action = w0.narrow(1, w0.size()[1] - d as i64, d as i64);
@@ -355,10 +366,10 @@ fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut 
     let mut grads: Vec<Tensor> = (0..2 * n_layers).map(|_| Tensor::new()).collect();
     for l in (0..n_layers).rev() {
         let input = acts[l].narrow(0, 0, b as i64);
-        grads[2 * l] = f32_grad(dz.tr().mm(&input));
+        grads[2 * l] = f32_grad(products::mm(gemm, &dz.tr(), &input));
         grads[2 * l + 1] = dz.sum_dim_intlist([0i64].as_slice(), false, Kind::Float);
         if l > 0 {
-            dz = input.threshold_backward(&dz.mm(&inp.actor[l].0), 0.0);
+            dz = input.threshold_backward(&products::mm(gemm, &dz, &inp.actor[l].0), 0.0);
         }
     }
     let mean_log_pi = sq.log_pi[..b].iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
@@ -382,6 +393,7 @@ struct CriticInputs<'a> {
     batch: &'a Batch,
     alpha: f64,
     gamma: f64,
+    gemm: Gemm,
 }
 
 impl<'a> CriticInputs<'a> {
@@ -392,6 +404,7 @@ impl<'a> CriticInputs<'a> {
             batch: inp.batch,
             alpha: inp.alpha,
             gamma: inp.gamma,
+            gemm: inp.gemm,
         }
     }
 }
@@ -403,13 +416,13 @@ fn critic_chain(inp: &CriticInputs, next: impl FnOnce() -> NextSamples) -> Criti
     let batch = inp.batch;
     let b = batch.reward.size()[0] as usize;
     let d = batch.action.size()[1] as usize;
-    let (alpha, gamma) = (inp.alpha as f32, inp.gamma as f32);
+    let (alpha, gamma, gemm) = (inp.alpha as f32, inp.gamma as f32, inp.gemm);
     let expand = |x: Tensor| x.unsqueeze(0).expand([2, b as i64, -1], false);
 
     let acts = forward_keep(
         expand(Tensor::cat(&[&batch.obs, &batch.action], 1)),
         inp.critic,
-        critic_linear,
+        critic_linear(gemm),
     );
     let q = values(acts.last().unwrap()); // [2, B]
 
@@ -420,7 +433,7 @@ fn critic_chain(inp: &CriticInputs, next: impl FnOnce() -> NextSamples) -> Criti
         forward_keep(
             expand(Tensor::cat(&[&batch.next_obs, &a_next], 1)),
             inp.target,
-            critic_linear,
+            critic_linear(gemm),
         )
         .last()
         .unwrap(),
@@ -446,10 +459,11 @@ fn critic_chain(inp: &CriticInputs, next: impl FnOnce() -> NextSamples) -> Criti
     let mut dz = tensor(&dq, &[2, b as i64, 1], kind_of(inp.critic));
     for l in (0..n_layers).rev() {
         let input = &acts[l];
-        grads[2 * l] = f32_grad(input.transpose(1, 2).bmm(&dz));
+        grads[2 * l] = f32_grad(products::bmm(gemm, &input.transpose(1, 2), &dz));
         grads[2 * l + 1] = dz.sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
         if l > 0 {
-            dz = input.threshold_backward(&dz.bmm(&inp.critic[l].0.transpose(1, 2)), 0.0);
+            let w = &inp.critic[l].0;
+            dz = input.threshold_backward(&products::bmm(gemm, &dz, &w.transpose(1, 2)), 0.0);
         }
     }
     CriticOut {

@@ -21,7 +21,7 @@ use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_se
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::ScalarAdam;
-use crate::{Adam, Backward, Batch, Chains, SacConfig, TwinCritic, grads};
+use crate::{Adam, Backward, Batch, Chains, Gemm, SacConfig, TwinCritic, grads};
 
 /// Scalars of one update (read back only when asked for: each costs a synchronisation).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -156,6 +156,7 @@ impl Sac {
                     noise: &self.noise,
                     alpha,
                     gamma: self.config.gamma,
+                    gemm: Gemm::current(),
                 },
                 self.chain_worker.as_ref(),
             )
@@ -405,6 +406,7 @@ mod tests {
                         noise: &agent.noise,
                         alpha: agent.alpha(),
                         gamma: 0.9,
+                        gemm: Gemm::current(),
                     },
                     worker,
                 );
@@ -446,6 +448,68 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn onednn_and_mkl_gradients_agree() {
+        // Layers wide enough for oneDNN (products.rs): both libraries, both chain orders, the
+        // same gradients up to f32 rounding.
+        let (obs_dim, act_dim, rows) = (5, 3, 128);
+        let cfg = SacConfig {
+            hidden: vec![128, 128],
+            precision: Precision::F32,
+            ..SacConfig::default()
+        };
+        let scale = ActionScale::new(vec![-1.0; act_dim], vec![1.0; act_dim]);
+        let mut agent = Sac::new(cfg, obs_dim, scale, 7, Device::Cpu);
+        let batch = random_batch(rows, obs_dim, act_dim, 17);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        agent.draw_noise(rows as i64, &mut rng);
+        let worker = grads::ChainWorker::start();
+        let layers = |agent: &Sac| {
+            (
+                agent.actor.layers_as(Precision::F32),
+                agent.critic.layers_as(Precision::F32),
+                agent.critic_target.layers_as(Precision::F32),
+            )
+        };
+        let (actor, critic, target) = layers(&agent);
+        let run = |gemm: Gemm, worker: Option<&grads::ChainWorker>| {
+            grads::gradients(
+                &grads::Inputs {
+                    actor: &actor,
+                    critic: &critic,
+                    target: &target,
+                    batch: &batch,
+                    noise: &agent.noise,
+                    alpha: agent.alpha(),
+                    gamma: 0.99,
+                    gemm,
+                },
+                worker,
+            )
+        };
+        let mkl = run(Gemm::Mkl, None);
+        for worker in [None, Some(&worker)] {
+            let onednn = run(Gemm::Onednn, worker);
+            let pairs = mkl.actor.iter().zip(&onednn.actor);
+            for (i, (a, b)) in pairs
+                .chain(mkl.critic.iter().zip(&onednn.critic))
+                .enumerate()
+            {
+                let scale = a.abs().max().double_value(&[]);
+                let diff = (a - b).abs().max().double_value(&[]);
+                assert!(scale > 0.0, "gradient {i} is zero");
+                assert!(
+                    diff < 1e-4 * scale,
+                    "gradient {i}: {diff} apart (scale {scale})"
+                );
+            }
+            assert!((mkl.critic_loss - onednn.critic_loss).abs() < 1e-4 * mkl.critic_loss);
+            assert!(
+                (mkl.actor_loss - onednn.actor_loss).abs() < 1e-4 * (1.0 + mkl.actor_loss.abs())
+            );
         }
     }
 
