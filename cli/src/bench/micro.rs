@@ -83,7 +83,8 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         // What the learner ran with, not what was asked for.
         "precision": learner.sac.config.precision,
         "backward": if learner.sac.manual_backward() { "manual" } else { "autograd" },
-        "gemm": selftransfer_sac::Gemm::current().name(),
+        // The f32 products' library of the hand-written update (none with autograd's).
+        "gemm": learner.sac.manual_backward().then(|| selftransfer_sac::Gemm::current().name()),
     }))
 }
 

@@ -340,11 +340,13 @@ fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut 
     }
     let w0 = &inp.critic[0].0;
     let w_action = w0.narrow(1, w0.size()[1] - d as i64, d as i64);
-    let d_action = values(&dz.bmm(&w_action.transpose(1, 2)).sum_dim_intlist(
-        [0i64].as_slice(),
-        false,
-        Kind::Float,
-    )); // [B, d]
+    let d_action = values(
+        &products::bmm(gemm, &dz, &w_action.transpose(1, 2)).sum_dim_intlist(
+            [0i64].as_slice(),
+            false,
+            Kind::Float,
+        ),
+    ); // [B, d]
 
     // The actor's head, rows of s only, then its trunk.
     let mut d_head = vec![0.0f32; b * 2 * d];

@@ -21,7 +21,7 @@ pub use config::{Backward, Chains, Preset, SacConfig, set_update_threads};
 pub use critic::TwinCritic;
 pub use dpd::{DistillStats, Distiller, DpdConfig, StudentQ, TeacherBatch};
 pub use learner::{Counters, Learner};
-pub use products::{GEMM_ENV, Gemm, describe_gemm};
+pub use products::{Gemm, describe_gemm};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use sac::{Sac, UpdateStats};
 pub use self_transfer::{ReplayOnReset, SelfTransferConfig, generation_seed};

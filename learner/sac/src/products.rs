@@ -20,10 +20,10 @@ use tch::{Kind, Tensor};
 /// The environment variable that picks the library of the large f32 products.
 pub const GEMM_ENV: &str = "SELFTRANSFER_GEMM";
 
-/// Products with an output or inner dimension below this stay on MKL: at SAC's input and output
-/// layers oneDNN was no faster (95.2 against 94.6 GFLOPS at k = 15) or slower (18.7 against
-/// 27.1 at n = 3), the conversions included or not (the probe above).
-const ONEDNN_MIN_DIM: i64 = 64;
+/// Products with any dimension (rows, inner or output) below this stay on MKL: at SAC's input
+/// and output layers oneDNN was no faster (95.2 against 94.6 GFLOPS at k = 15) or slower (18.7
+/// against 27.1 at n = 3), the conversions included or not (the probe above).
+pub(crate) const ONEDNN_MIN_DIM: i64 = 64;
 
 /// The library of an update's large f32 products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,6 +33,7 @@ pub enum Gemm {
 }
 
 impl Gemm {
+    /// The name `SELFTRANSFER_GEMM` takes and logs print.
     pub fn name(self) -> &'static str {
         match self {
             Self::Mkl => "mkl",
@@ -49,28 +50,33 @@ impl Gemm {
         }
     }
 
-    /// The library in use: `SELFTRANSFER_GEMM` when set, else `auto`'s choice. Decided once
-    /// per process; a bad value is an error (binaries check it at start-up).
-    pub fn selected() -> Result<Gemm, String> {
-        static SELECTED: OnceLock<Result<Gemm, String>> = OnceLock::new();
-        SELECTED
-            .get_or_init(|| match std::env::var(GEMM_ENV) {
-                Err(_) => Ok(Self::auto()),
-                Ok(name) => match name.trim() {
-                    "auto" => Ok(Self::auto()),
-                    "mkl" => Ok(Self::Mkl),
-                    "onednn" => Ok(Self::Onednn),
+    /// The library in use and whether `SELFTRANSFER_GEMM` forced it (`auto`'s choice when it
+    /// is unset or `auto`). Decided once per process; a bad value is an error (binaries check
+    /// it at start-up).
+    fn chosen() -> Result<(Gemm, bool), String> {
+        static CHOSEN: OnceLock<Result<(Gemm, bool), String>> = OnceLock::new();
+        CHOSEN
+            .get_or_init(|| {
+                let Ok(name) = std::env::var(GEMM_ENV) else {
+                    return Ok((Self::auto(), false));
+                };
+                match name.trim() {
+                    "auto" => Ok((Self::auto(), false)),
+                    "mkl" => Ok((Self::Mkl, true)),
+                    "onednn" => Ok((Self::Onednn, true)),
                     _ => Err(format!(
                         "{GEMM_ENV}={name:?}: not a library (auto, mkl or onednn)"
                     )),
-                },
+                }
             })
             .clone()
     }
 
-    /// [`Gemm::selected`], panicking on a bad `SELFTRANSFER_GEMM`.
+    /// The library in use (see [`describe_gemm`]), panicking on a bad `SELFTRANSFER_GEMM`.
     pub fn current() -> Gemm {
-        Self::selected().unwrap_or_else(|e| panic!("{e}"))
+        Self::chosen()
+            .map(|(gemm, _)| gemm)
+            .unwrap_or_else(|e| panic!("{e}"))
     }
 }
 
@@ -97,8 +103,8 @@ fn amd_with_avx512() -> bool {
 
 /// The library of the large f32 products and why, for start-up checks and logs.
 pub fn describe_gemm() -> Result<String, String> {
-    let gemm = Gemm::selected()?;
-    let how = if std::env::var_os(GEMM_ENV).is_some_and(|v| v != "auto") {
+    let (gemm, forced) = Gemm::chosen()?;
+    let how = if forced {
         format!("forced by {GEMM_ENV}")
     } else if gemm == Gemm::Onednn {
         "auto: an AMD CPU with AVX-512, where MKL runs AVX2".to_owned()
@@ -108,14 +114,15 @@ pub fn describe_gemm() -> Result<String, String> {
     Ok(format!("f32 update products: {} ({how})", gemm.name()))
 }
 
-/// Whether `x [m, k] . w^T` (`w [n, k]`) goes to oneDNN.
-fn on_onednn(gemm: Gemm, x: &Tensor, w: &Tensor) -> bool {
-    let (m, k) = (x.size()[0], x.size()[1]);
-    let n = w.size()[0];
-    gemm == Gemm::Onednn
-        && x.kind() == Kind::Float
-        && w.kind() == Kind::Float
-        && m.min(k).min(n) >= ONEDNN_MIN_DIM
+/// Whether `a . b` (`a [.., m, k]`, `b [.., k, n]`, the same leading dimensions) goes to
+/// oneDNN. Checked before any view is made, so the MKL calls cost what libtorch's alone do.
+pub(crate) fn on_onednn(gemm: Gemm, a: &Tensor, b: &Tensor) -> bool {
+    if gemm != Gemm::Onednn || a.kind() != Kind::Float || b.kind() != Kind::Float {
+        return false;
+    }
+    let (a, b) = (a.size(), b.size());
+    let (m, k, n) = (a[a.len() - 2], a[a.len() - 1], b[b.len() - 1]);
+    m.min(k).min(n) >= ONEDNN_MIN_DIM
 }
 
 /// `x . w^T (+ bias)` on oneDNN: `x [m, k]`, `w [n, k]`, `bias [n]`.
@@ -125,9 +132,8 @@ fn onednn_linear(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
 
 /// `a . b`: `a [m, k]`, `b [k, n]`.
 pub(crate) fn mm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
-    let w = b.tr();
-    if on_onednn(gemm, a, &w) {
-        onednn_linear(a, &w, None)
+    if on_onednn(gemm, a, b) {
+        onednn_linear(a, &b.tr(), None)
     } else {
         a.mm(b)
     }
@@ -135,9 +141,9 @@ pub(crate) fn mm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
 
 /// `bias + a . b`: `bias [n]`, `a [m, k]`, `b [k, n]`.
 pub(crate) fn addmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
-    let w = b.tr();
-    if on_onednn(gemm, a, &w) {
-        onednn_linear(a, &w, Some(bias))
+    if on_onednn(gemm, a, b) {
+        debug_assert_eq!(bias.size(), [b.size()[1]], "one bias per output");
+        onednn_linear(a, &b.tr(), Some(bias))
     } else {
         bias.addmm(a, b)
     }
@@ -145,10 +151,9 @@ pub(crate) fn addmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor
 
 /// `a . b` per leading index: `a [c, m, k]`, `b [c, k, n]`.
 pub(crate) fn bmm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
-    let w = b.select(0, 0).tr();
-    if on_onednn(gemm, &a.select(0, 0), &w) {
+    if on_onednn(gemm, a, b) {
         let each: Vec<Tensor> = (0..a.size()[0])
-            .map(|c| onednn_linear(&a.select(0, c), &b.select(0, c).tr(), None))
+            .map(|i| onednn_linear(&a.select(0, i), &b.select(0, i).tr(), None))
             .collect();
         Tensor::stack(&each, 0)
     } else {
@@ -158,12 +163,13 @@ pub(crate) fn bmm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
 
 /// `bias + a . b` per leading index: `bias [c, 1, n]`, `a [c, m, k]`, `b [c, k, n]`.
 pub(crate) fn baddbmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
-    let w = b.select(0, 0).tr();
-    if on_onednn(gemm, &a.select(0, 0), &w) {
-        let each: Vec<Tensor> = (0..a.size()[0])
-            .map(|c| {
-                let bias_c = bias.select(0, c).view([-1]);
-                onednn_linear(&a.select(0, c), &b.select(0, c).tr(), Some(&bias_c))
+    if on_onednn(gemm, a, b) {
+        let (c, n) = (b.size()[0], b.size()[2]);
+        debug_assert_eq!(bias.size(), [c, 1, n], "one bias per output and index");
+        let each: Vec<Tensor> = (0..c)
+            .map(|i| {
+                let bias_i = bias.select(0, i).view([-1]);
+                onednn_linear(&a.select(0, i), &b.select(0, i).tr(), Some(&bias_i))
             })
             .collect();
         Tensor::stack(&each, 0)
@@ -198,6 +204,9 @@ mod tests {
         ] {
             let a = Tensor::randn([m, k], opts);
             let b = Tensor::randn([k, n], opts);
+            let large = m.min(k).min(n) >= ONEDNN_MIN_DIM;
+            assert_eq!(on_onednn(Gemm::Onednn, &a, &b), large, "{m}x{k}x{n} routes");
+            assert!(!on_onednn(Gemm::Mkl, &a, &b));
             let bias = Tensor::randn([n], opts);
             let at = Tensor::randn([k, m], opts).tr(); // transposed operands, as in backward passes
             let bt = Tensor::randn([n, k], opts).tr();
@@ -215,6 +224,8 @@ mod tests {
             let a2 = Tensor::randn([2, m, k], opts);
             let b2 = Tensor::randn([2, n, k], opts).transpose(1, 2);
             let bias2 = Tensor::randn([2, 1, n], opts);
+            let routes = on_onednn(Gemm::Onednn, &a2, &b2);
+            assert_eq!(routes, large, "batched {m}x{k}x{n} routes");
             close(
                 &format!("bmm {m}x{k}x{n}"),
                 &bmm(Gemm::Onednn, &a2, &b2),
@@ -252,8 +263,7 @@ mod tests {
             Tensor::ones([128, 128], opts),
             Tensor::ones([128, 128], opts),
         );
-        let w = b.tr();
-        assert!(!on_onednn(Gemm::Onednn, &a, &w));
+        assert!(!on_onednn(Gemm::Onednn, &a, &b));
         assert!(mm(Gemm::Onednn, &a, &b).equal(&a.mm(&b)));
     }
 }

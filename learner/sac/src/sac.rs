@@ -455,17 +455,23 @@ mod tests {
     fn onednn_and_mkl_gradients_agree() {
         // Layers wide enough for oneDNN (products.rs): both libraries, both chain orders, the
         // same gradients up to f32 rounding.
-        let (obs_dim, act_dim, rows) = (5, 3, 128);
+        let wide = 2 * crate::products::ONEDNN_MIN_DIM;
+        let (obs_dim, act_dim, rows) = (5, 3, wide);
+        let layer = Tensor::zeros([rows, wide], (Kind::Float, Device::Cpu));
+        assert!(
+            crate::products::on_onednn(Gemm::Onednn, &layer, &layer.tr()),
+            "the hidden layers' products go to oneDNN"
+        );
         let cfg = SacConfig {
-            hidden: vec![128, 128],
+            hidden: vec![wide as usize, wide as usize],
             precision: Precision::F32,
             ..SacConfig::default()
         };
         let scale = ActionScale::new(vec![-1.0; act_dim], vec![1.0; act_dim]);
         let mut agent = Sac::new(cfg, obs_dim, scale, 7, Device::Cpu);
-        let batch = random_batch(rows, obs_dim, act_dim, 17);
+        let batch = random_batch(rows as usize, obs_dim, act_dim, 17);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        agent.draw_noise(rows as i64, &mut rng);
+        agent.draw_noise(rows, &mut rng);
         let worker = grads::ChainWorker::start();
         let layers = |agent: &Sac| {
             (
