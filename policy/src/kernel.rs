@@ -162,6 +162,12 @@ fn cpu_has(feature: &str) -> bool {
     }
 }
 
+/// Whether this CPU has every feature of the AVX-512 level (`avx512f/bw/dq/vl` with AVX2 and
+/// FMA), whatever `SELFTRANSFER_KERNEL` says.
+pub fn cpu_has_avx512() -> bool {
+    Level::Avx512.missing_features().is_empty()
+}
+
 /// The kernel level in use and the levels this CPU supports, for start-up checks and logs.
 pub fn describe() -> Result<String, String> {
     let level = Level::selected()?;

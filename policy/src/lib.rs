@@ -26,7 +26,7 @@ pub use advisor::{
 };
 pub use device::parse_device;
 pub use flat::FlatParams;
-pub use kernel::{KERNEL_ENV, describe as describe_kernel};
+pub use kernel::{KERNEL_ENV, cpu_has_avx512, describe as describe_kernel};
 pub use scale::ActionScale;
 pub use snapshot::{SnapshotError, SnapshotMeta, parse_bundle, read_bundle, write_bundle};
 pub use torchscript_meta::{METADATA_FILE, METADATA_FORMAT, METADATA_VERSION, TorchScriptMetadata};

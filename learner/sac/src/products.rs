@@ -89,11 +89,7 @@ fn amd_with_avx512() -> bool {
             .iter()
             .flat_map(|r| r.to_le_bytes())
             .collect();
-        vendor == b"AuthenticAMD"
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512dq")
-            && std::arch::is_x86_feature_detected!("avx512vl")
+        vendor == b"AuthenticAMD" && selftransfer_policy::cpu_has_avx512()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

@@ -135,6 +135,30 @@ impl Sac {
         self.chain_worker.is_some()
     }
 
+    /// The hand-written gradients (`grads.rs`) of an update on `batch` with the noise drawn,
+    /// its large f32 products on `gemm`, its chains side by side when `worker` is given.
+    fn manual_gradients(
+        &self,
+        batch: &Batch,
+        gemm: Gemm,
+        worker: Option<&grads::ChainWorker>,
+    ) -> grads::Gradients {
+        let precision = self.config.precision;
+        grads::gradients(
+            &grads::Inputs {
+                actor: &self.actor.layers_as(precision),
+                critic: &self.critic.layers_as(precision),
+                target: &self.critic_target.layers_as(precision),
+                batch,
+                noise: &self.noise,
+                alpha: self.alpha(),
+                gamma: self.config.gamma,
+                gemm,
+            },
+            worker,
+        )
+    }
+
     /// One gradient update of critics, actor and temperature, then the Polyak step.
     pub fn update(
         &mut self,
@@ -146,20 +170,7 @@ impl Sac {
         self.draw_noise(rows, rng);
         let alpha = self.alpha();
         let g = if self.manual_backward() {
-            let precision = self.config.precision;
-            grads::gradients(
-                &grads::Inputs {
-                    actor: &self.actor.layers_as(precision),
-                    critic: &self.critic.layers_as(precision),
-                    target: &self.critic_target.layers_as(precision),
-                    batch,
-                    noise: &self.noise,
-                    alpha,
-                    gamma: self.config.gamma,
-                    gemm: Gemm::current(),
-                },
-                self.chain_worker.as_ref(),
-            )
+            self.manual_gradients(batch, Gemm::current(), self.chain_worker.as_ref())
         } else {
             self.autograd_gradients(batch, alpha, want_stats)
         };
@@ -397,19 +408,7 @@ mod tests {
             let auto = agent.autograd_gradients(&batch, agent.alpha(), true);
             // The two chains one after the other, then side by side on the worker.
             for worker in [None, Some(&worker)] {
-                let manual = grads::gradients(
-                    &grads::Inputs {
-                        actor: &agent.actor.layers_as(precision),
-                        critic: &agent.critic.layers_as(precision),
-                        target: &agent.critic_target.layers_as(precision),
-                        batch: &batch,
-                        noise: &agent.noise,
-                        alpha: agent.alpha(),
-                        gamma: 0.9,
-                        gemm: Gemm::current(),
-                    },
-                    worker,
-                );
+                let manual = agent.manual_gradients(&batch, Gemm::current(), worker);
                 let pairs = auto.actor.iter().zip(&manual.actor).map(|p| ("actor", p));
                 let pairs = pairs.chain(
                     auto.critic
@@ -473,29 +472,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         agent.draw_noise(rows, &mut rng);
         let worker = grads::ChainWorker::start();
-        let layers = |agent: &Sac| {
-            (
-                agent.actor.layers_as(Precision::F32),
-                agent.critic.layers_as(Precision::F32),
-                agent.critic_target.layers_as(Precision::F32),
-            )
-        };
-        let (actor, critic, target) = layers(&agent);
-        let run = |gemm: Gemm, worker: Option<&grads::ChainWorker>| {
-            grads::gradients(
-                &grads::Inputs {
-                    actor: &actor,
-                    critic: &critic,
-                    target: &target,
-                    batch: &batch,
-                    noise: &agent.noise,
-                    alpha: agent.alpha(),
-                    gamma: 0.99,
-                    gemm,
-                },
-                worker,
-            )
-        };
+        let run = |gemm, worker| agent.manual_gradients(&batch, gemm, worker);
         let mkl = run(Gemm::Mkl, None);
         for worker in [None, Some(&worker)] {
             let onednn = run(Gemm::Onednn, worker);
