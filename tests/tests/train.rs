@@ -505,6 +505,24 @@ fn env_and_bench_commands_print_machine_readable_output() {
         "--json",
     ]));
     assert!(bench["updates_per_sec"].as_f64().unwrap() > 0.0);
+    // The CPU update is the hand-written one, whose products `ProductClock` times: some time,
+    // at most the update's on each of its chains' threads.
+    assert_eq!(bench["backward"], "manual");
+    let chain_threads = if bench["chains"] == "parallel" {
+        2.0
+    } else {
+        1.0
+    };
+    let product_ms = bench["product_ms_per_update"].as_f64().unwrap();
+    let update_ms = bench["update_ms"].as_f64().unwrap();
+    assert!(
+        product_ms > 0.0 && product_ms <= chain_threads * update_ms,
+        "{bench}"
+    );
+    assert!(
+        bench["products_per_update"].as_f64().unwrap() >= 1.0,
+        "{bench}"
+    );
     // `--precision auto`, the default: bf16 only where the CPU has native bf16 units.
     let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let native_bf16 = flags

@@ -6,7 +6,7 @@ use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use selftransfer_policy::ActionScale;
-use selftransfer_sac::{Learner, SacConfig, Transition};
+use selftransfer_sac::{Learner, ProductClock, SacConfig, Transition};
 use tch::Device;
 
 pub struct SacBench {
@@ -67,18 +67,49 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
     };
     run(b.warmup);
     let t = Instant::now();
+    ProductClock::start();
     run(b.updates);
+    let by_shape = ProductClock::stop();
     let secs = t.elapsed().as_secs_f64();
     let updates_per_sec = b.updates as f64 / secs;
     let hidden = &learner.sac.config.hidden;
     let update_flops =
         selftransfer_sac::update_flops(b.obs_dim, b.act_dim, hidden, b.batch_size) as f64;
+    // The hand-written update's products (autograd's do not go through `ProductClock`): their
+    // time per update summed over the chains' threads, and the rate of a thread inside them,
+    // in all and per shape, the most time first.
+    let manual = learner.sac.manual_backward();
+    let per_update = |t: std::time::Duration| t.as_secs_f64() / b.updates as f64;
+    let product_secs: f64 = by_shape.iter().map(|(_, t)| per_update(t.time)).sum();
+    let products: u64 = by_shape.iter().map(|(_, t)| t.calls).sum();
+    let mut shapes: Vec<_> = by_shape.iter().collect();
+    shapes.sort_by_key(|(_, t)| std::cmp::Reverse(t.time));
+    let shapes: Vec<serde_json::Value> = shapes
+        .into_iter()
+        .map(|(shape, t)| {
+            serde_json::json!({
+                "op": shape.op,
+                "c_m_k_n": shape.cmkn,
+                "transposed": shape.transposed,
+                "library": shape.library,
+                "per_update": t.calls as f64 / b.updates as f64,
+                "us_per_call": t.time.as_secs_f64() * 1e6 / t.calls as f64,
+                "share_of_products": per_update(t.time) / product_secs,
+                "gflops": (shape.flops() * t.calls) as f64 / t.time.as_secs_f64() / 1e9,
+            })
+        })
+        .collect();
     Ok(serde_json::json!({
         "bench": "sac",
         "updates_per_sec": updates_per_sec,
         // The matrix products' work (`update_flops`), against `bench peak`'s.
         "gflop_per_update": update_flops / 1e9,
         "gflops": updates_per_sec * update_flops / 1e9,
+        "update_ms": 1e3 / updates_per_sec,
+        "product_ms_per_update": manual.then_some(product_secs * 1e3),
+        "products_per_update": manual.then_some(products as f64 / b.updates as f64),
+        "product_gflops": manual.then_some(update_flops / product_secs / 1e9),
+        "product_shapes": manual.then_some(shapes),
         "updates": b.updates,
         "obs_dim": b.obs_dim,
         "act_dim": b.act_dim,
@@ -89,9 +120,9 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "chains": if learner.sac.parallel_chains() { "parallel" } else { "serial" },
         // What the learner ran with, not what was asked for.
         "precision": learner.sac.config.precision,
-        "backward": if learner.sac.manual_backward() { "manual" } else { "autograd" },
+        "backward": if manual { "manual" } else { "autograd" },
         // The f32 products' library of the hand-written update (none with autograd's).
-        "gemm": learner.sac.manual_backward().then(|| selftransfer_sac::Gemm::current().name()),
+        "gemm": manual.then(|| selftransfer_sac::Gemm::current().name()),
     }))
 }
 

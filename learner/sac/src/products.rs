@@ -11,11 +11,16 @@
 //! identity the way its thread count is.
 //!
 //! Each function here computes what the libtorch call of the same name does, with the same
-//! operands; on MKL it is that call.
+//! operands; on MKL it is that call, except for f32 matrix-vector and outer products
+//! ([`is_vector_product`]), which take libtorch's vector kernels.
 
 #[cfg(test)]
 use std::cell::Cell;
+use std::collections::BTreeMap;
+use std::sync::Mutex;
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use tch::{Kind, Tensor};
 
@@ -118,9 +123,55 @@ pub(crate) fn on_onednn(gemm: Gemm, a: &Tensor, b: &Tensor) -> bool {
     if gemm != Gemm::Onednn || a.kind() != Kind::Float || b.kind() != Kind::Float {
         return false;
     }
-    let (a, b) = (a.size(), b.size());
-    let (m, k, n) = (a[a.len() - 2], a[a.len() - 1], b[b.len() - 1]);
+    let (m, k, n) = dims(a, b);
     m.min(k).min(n) >= ONEDNN_MIN_DIM
+}
+
+/// `(m, k, n)` of `a [.., m, k] . b [.., k, n]`.
+fn dims(a: &Tensor, b: &Tensor) -> (i64, i64, i64) {
+    let (a, b) = (a.size(), b.size());
+    (a[a.len() - 2], a[a.len() - 1], b[b.len() - 1])
+}
+
+/// Whether `a . b` is an f32 matrix times a vector (`n = 1`) or an f32 outer product
+/// (`k = 1`), which [`vector_product`] computes. libtorch's f32 matrix kernels take these
+/// slowly: at the critics' output layer (`[2, 256, 256] . [2, 256, 1]`, its weight gradient
+/// and the `k = 1` product of its backward pass) a call ran at 1.2-2.0 GFLOPS, 130-220 us,
+/// about 10% of an f32 update; `vector_product` took 25-43 us (`bench sac`'s product shapes,
+/// AMD EPYC Zen 5, one thread). In bf16, libtorch's `mv` was the slower (133 against 56-83
+/// us), so bf16 products keep libtorch's matrix calls.
+pub(crate) fn is_vector_product(a: &Tensor, b: &Tensor) -> bool {
+    let (_, k, n) = dims(a, b);
+    (k == 1 || n == 1) && a.kind() == Kind::Float && b.kind() == Kind::Float
+}
+
+/// `a . b` for [`is_vector_product`]'s shapes, `a [(c,) m, k]`, `b [(c,) k, n]`: with `k = 1`
+/// the broadcast multiply `a b` (each output one product, as in a matrix kernel), with `n = 1`
+/// one `mv` per leading index.
+fn vector_product(a: &Tensor, b: &Tensor) -> Tensor {
+    let (_, k, _) = dims(a, b);
+    if k == 1 {
+        return a * b;
+    }
+    let column = |b: &Tensor| b.select(-1, 0);
+    if a.dim() == 2 {
+        return a.mv(&column(b)).unsqueeze(-1);
+    }
+    let each: Vec<Tensor> = (0..a.size()[0])
+        .map(|i| a.select(0, i).mv(&column(&b.select(0, i))))
+        .collect();
+    Tensor::stack(&each, 0).unsqueeze(-1)
+}
+
+/// Which of libtorch's kernels a product takes, as [`ProductClock`] reports it.
+fn route_name(gemm: Gemm, a: &Tensor, b: &Tensor) -> &'static str {
+    if is_vector_product(a, b) {
+        "vector"
+    } else if on_onednn(gemm, a, b) {
+        "onednn"
+    } else {
+        "libtorch"
+    }
 }
 
 #[cfg(test)]
@@ -143,6 +194,97 @@ fn count(a: &Tensor, b: &Tensor) {
 #[inline(always)]
 fn count(_: &Tensor, _: &Tensor) {}
 
+static CLOCK_ON: AtomicBool = AtomicBool::new(false);
+static CLOCK: Mutex<BTreeMap<ProductShape, ShapeTotals>> = Mutex::new(BTreeMap::new());
+
+/// One kind of product an update runs: the call, `a [c, m, k] . b [c, k, n]` (`c` = 1 for the
+/// unbatched calls), whether each operand is a transposed view, and the kernels it takes:
+/// `vector` ([`is_vector_product`]), `onednn` (the large f32 ones on `Gemm::Onednn`) or
+/// `libtorch` (libtorch's call: MKL in f32, oneDNN in bf16).
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct ProductShape {
+    pub op: &'static str,
+    pub cmkn: [i64; 4],
+    pub transposed: [bool; 2],
+    pub library: &'static str,
+}
+
+impl ProductShape {
+    /// Its floating-point operations, two per multiply-add.
+    pub fn flops(&self) -> u64 {
+        2 * self.cmkn.iter().product::<i64>() as u64
+    }
+}
+
+/// The calls of one [`ProductShape`] and the time spent in them.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ShapeTotals {
+    pub calls: u64,
+    pub time: Duration,
+}
+
+/// The time the hand-written update spends in its matrix products (each function of this
+/// module, conversions to and from oneDNN included), per product shape and summed over the
+/// threads that call them: `bench sac`'s split of an update into products and everything
+/// else. Process-wide; while it is off, a product pays one relaxed load.
+pub struct ProductClock;
+
+impl ProductClock {
+    /// Clears the totals and starts counting.
+    pub fn start() {
+        CLOCK.lock().unwrap_or_else(|e| e.into_inner()).clear();
+        CLOCK_ON.store(true, Ordering::Relaxed);
+    }
+
+    /// Stops counting; returns the totals of each shape since `start`.
+    pub fn stop() -> Vec<(ProductShape, ShapeTotals)> {
+        CLOCK_ON.store(false, Ordering::Relaxed);
+        std::mem::take(&mut *CLOCK.lock().unwrap_or_else(|e| e.into_inner()))
+            .into_iter()
+            .collect()
+    }
+}
+
+/// Whether a matrix (the last two dimensions) is a transposed view: unit stride across rows.
+fn is_transposed(t: &Tensor) -> bool {
+    let (size, stride) = (t.size(), t.stride());
+    let r = size.len();
+    size[r - 2] > 1 && stride[r - 2] == 1 && stride[r - 1] != 1
+}
+
+/// Runs one product `a . b` (the operands as the caller passed them), on the [`ProductClock`]
+/// when it is on. libtorch's CPU ops return when their result is computed, so the wall time of
+/// the call is the product's.
+#[inline]
+fn clocked(
+    op: &'static str,
+    gemm: Gemm,
+    a: &Tensor,
+    b: &Tensor,
+    product: impl FnOnce() -> Tensor,
+) -> Tensor {
+    if !CLOCK_ON.load(Ordering::Relaxed) {
+        return product();
+    }
+    let library = route_name(gemm, a, b);
+    let start = Instant::now();
+    let out = product();
+    let time = start.elapsed();
+    let (sa, sb) = (a.size(), b.size());
+    let c = if sa.len() == 3 { sa[0] } else { 1 };
+    let shape = ProductShape {
+        op,
+        cmkn: [c, sa[sa.len() - 2], sa[sa.len() - 1], sb[sb.len() - 1]],
+        transposed: [is_transposed(a), is_transposed(b)],
+        library,
+    };
+    let mut clock = CLOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let totals = clock.entry(shape).or_default();
+    totals.calls += 1;
+    totals.time += time;
+    out
+}
+
 /// `x . w^T (+ bias)` on oneDNN: `x [m, k]`, `w [n, k]`, `bias [n]`.
 fn onednn_linear(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
     x.to_mkldnn().mkldnn_linear(w, bias).to_dense(None, false)
@@ -151,53 +293,69 @@ fn onednn_linear(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
 /// `a . b`: `a [m, k]`, `b [k, n]`.
 pub(crate) fn mm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    if on_onednn(gemm, a, b) {
-        onednn_linear(a, &b.tr(), None)
-    } else {
-        a.mm(b)
-    }
+    clocked("mm", gemm, a, b, || {
+        if is_vector_product(a, b) {
+            vector_product(a, b)
+        } else if on_onednn(gemm, a, b) {
+            onednn_linear(a, &b.tr(), None)
+        } else {
+            a.mm(b)
+        }
+    })
 }
 
 /// `bias + a . b`: `bias [n]`, `a [m, k]`, `b [k, n]`.
 pub(crate) fn addmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    if on_onednn(gemm, a, b) {
-        debug_assert_eq!(bias.size(), [b.size()[1]], "one bias per output");
-        onednn_linear(a, &b.tr(), Some(bias))
-    } else {
-        bias.addmm(a, b)
-    }
+    clocked("addmm", gemm, a, b, || {
+        if is_vector_product(a, b) {
+            vector_product(a, b) + bias
+        } else if on_onednn(gemm, a, b) {
+            debug_assert_eq!(bias.size(), [b.size()[1]], "one bias per output");
+            onednn_linear(a, &b.tr(), Some(bias))
+        } else {
+            bias.addmm(a, b)
+        }
+    })
 }
 
 /// `a . b` per leading index: `a [c, m, k]`, `b [c, k, n]`.
 pub(crate) fn bmm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    if on_onednn(gemm, a, b) {
-        let each: Vec<Tensor> = (0..a.size()[0])
-            .map(|i| onednn_linear(&a.select(0, i), &b.select(0, i).tr(), None))
-            .collect();
-        Tensor::stack(&each, 0)
-    } else {
-        a.bmm(b)
-    }
+    clocked("bmm", gemm, a, b, || {
+        if is_vector_product(a, b) {
+            vector_product(a, b)
+        } else if on_onednn(gemm, a, b) {
+            let each: Vec<Tensor> = (0..a.size()[0])
+                .map(|i| onednn_linear(&a.select(0, i), &b.select(0, i).tr(), None))
+                .collect();
+            Tensor::stack(&each, 0)
+        } else {
+            a.bmm(b)
+        }
+    })
 }
 
 /// `bias + a . b` per leading index: `bias [c, 1, n]`, `a [c, m, k]`, `b [c, k, n]`.
 pub(crate) fn baddbmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    if on_onednn(gemm, a, b) {
-        let (c, n) = (b.size()[0], b.size()[2]);
-        debug_assert_eq!(bias.size(), [c, 1, n], "one bias per output and index");
-        let each: Vec<Tensor> = (0..c)
-            .map(|i| {
-                let bias_i = bias.select(0, i).view([-1]);
-                onednn_linear(&a.select(0, i), &b.select(0, i).tr(), Some(&bias_i))
-            })
-            .collect();
-        Tensor::stack(&each, 0)
-    } else {
-        bias.baddbmm(a, b, 1, 1)
-    }
+    clocked("baddbmm", gemm, a, b, || {
+        if is_vector_product(a, b) {
+            vector_product(a, b) + bias
+        } else if on_onednn(gemm, a, b) {
+            let (c, n) = (b.size()[0], b.size()[2]);
+            debug_assert_eq!(bias.size(), [c, 1, n], "one bias per output and index");
+            let each: Vec<Tensor> = (0..c)
+                .map(|i| {
+                    let bias_i = bias.select(0, i).view([-1]);
+                    onednn_linear(&a.select(0, i), &b.select(0, i).tr(), Some(&bias_i))
+                })
+                .collect();
+            Tensor::stack(&each, 0)
+        } else {
+            bias.baddbmm(a, b, 1, 1)
+        }
+    })
 }
 
 #[cfg(test)]
@@ -258,6 +416,54 @@ mod tests {
                 &baddbmm(Gemm::Onednn, &bias2, &a2, &b2),
                 &bias2.baddbmm(&a2, &b2, 1, 1),
             );
+        }
+    }
+
+    /// Matrix-vector (`n = 1`) and outer (`k = 1`) products, as the critics' output layer makes
+    /// them, plain and transposed, with and without a bias: libtorch's values up to rounding,
+    /// on either library, in f32 on the vector kernels and in bf16 on libtorch's own calls.
+    #[test]
+    fn vector_products_equal_libtorchs_calls() {
+        tch::manual_seed(5);
+        for (kind, tol) in [(Kind::Float, 1e-5), (Kind::BFloat16, 2e-2)] {
+            let opts = (kind, Device::Cpu);
+            let close = |what: &str, x: &Tensor, y: &Tensor| {
+                assert_eq!(x.size(), y.size(), "{what}");
+                assert_eq!(x.kind(), y.kind(), "{what}");
+                let (x, y) = (x.to_kind(Kind::Float), y.to_kind(Kind::Float));
+                let scale = y.abs().max().double_value(&[]);
+                let diff = (&x - &y).abs().max().double_value(&[]);
+                assert!(
+                    diff <= tol * scale,
+                    "{what} {kind:?}: {diff} apart (scale {scale})"
+                );
+            };
+            for (m, k, n) in [(256, 256, 1), (256, 1, 256), (7, 1, 1)] {
+                let a = Tensor::randn([2, m, k], opts);
+                let b = Tensor::randn([2, k, n], opts);
+                assert_eq!(is_vector_product(&a, &b), kind == Kind::Float);
+                let at = Tensor::randn([2, k, m], opts).transpose(1, 2);
+                let bt = Tensor::randn([2, n, k], opts).transpose(1, 2);
+                let bias = Tensor::randn([2, 1, n], opts);
+                for gemm in [Gemm::Mkl, Gemm::Onednn] {
+                    let what = format!("{m}x{k}x{n} {}", gemm.name());
+                    close(&what, &bmm(gemm, &a, &b), &a.bmm(&b));
+                    close(&what, &bmm(gemm, &at, &bt), &at.bmm(&bt));
+                    close(
+                        &what,
+                        &baddbmm(gemm, &bias, &at, &b),
+                        &bias.baddbmm(&at, &b, 1, 1),
+                    );
+                    let (a0, b0, bt0) = (a.select(0, 0), b.select(0, 0), bt.select(0, 0));
+                    let bias0 = bias.select(0, 0).view([-1]);
+                    close(&what, &mm(gemm, &a0, &bt0), &a0.mm(&bt0));
+                    close(
+                        &what,
+                        &addmm(gemm, &bias0, &a0, &b0),
+                        &bias0.addmm(&a0, &b0),
+                    );
+                }
+            }
         }
     }
 
