@@ -91,7 +91,7 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
                 "op": shape.op,
                 "c_m_k_n": shape.cmkn,
                 "transposed": shape.transposed,
-                "library": shape.library,
+                "route": shape.route,
                 "per_update": t.calls as f64 / b.updates as f64,
                 "us_per_call": t.time.as_secs_f64() * 1e6 / t.calls as f64,
                 "share_of_products": per_update(t.time) / product_secs,

@@ -163,14 +163,35 @@ fn vector_product(a: &Tensor, b: &Tensor) -> Tensor {
     Tensor::stack(&each, 0).unsqueeze(-1)
 }
 
-/// Which of libtorch's kernels a product takes, as [`ProductClock`] reports it.
-fn route_name(gemm: Gemm, a: &Tensor, b: &Tensor) -> &'static str {
-    if is_vector_product(a, b) {
-        "vector"
-    } else if on_onednn(gemm, a, b) {
-        "onednn"
-    } else {
-        "libtorch"
+/// The kernels a product takes, decided once per call.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Route {
+    /// [`vector_product`] ([`is_vector_product`]'s shapes).
+    Vector,
+    /// oneDNN's inner product ([`on_onednn`]'s shapes).
+    Onednn,
+    /// libtorch's call of the same name (MKL in f32, oneDNN in bf16).
+    Libtorch,
+}
+
+impl Route {
+    fn of(gemm: Gemm, a: &Tensor, b: &Tensor) -> Route {
+        if is_vector_product(a, b) {
+            Self::Vector
+        } else if on_onednn(gemm, a, b) {
+            Self::Onednn
+        } else {
+            Self::Libtorch
+        }
+    }
+
+    /// The name [`ProductClock`] reports.
+    fn name(self) -> &'static str {
+        match self {
+            Self::Vector => "vector",
+            Self::Onednn => "onednn",
+            Self::Libtorch => "libtorch",
+        }
     }
 }
 
@@ -198,7 +219,7 @@ static CLOCK_ON: AtomicBool = AtomicBool::new(false);
 static CLOCK: Mutex<BTreeMap<ProductShape, ShapeTotals>> = Mutex::new(BTreeMap::new());
 
 /// One kind of product an update runs: the call, `a [c, m, k] . b [c, k, n]` (`c` = 1 for the
-/// unbatched calls), whether each operand is a transposed view, and the kernels it takes:
+/// unbatched calls), whether each operand is a transposed view, and the route it takes:
 /// `vector` ([`is_vector_product`]), `onednn` (the large f32 ones on `Gemm::Onednn`) or
 /// `libtorch` (libtorch's call: MKL in f32, oneDNN in bf16).
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -206,7 +227,7 @@ pub struct ProductShape {
     pub op: &'static str,
     pub cmkn: [i64; 4],
     pub transposed: [bool; 2],
-    pub library: &'static str,
+    pub route: &'static str,
 }
 
 impl ProductShape {
@@ -252,13 +273,13 @@ fn is_transposed(t: &Tensor) -> bool {
     size[r - 2] > 1 && stride[r - 2] == 1 && stride[r - 1] != 1
 }
 
-/// Runs one product `a . b` (the operands as the caller passed them), on the [`ProductClock`]
-/// when it is on. libtorch's CPU ops return when their result is computed, so the wall time of
-/// the call is the product's.
+/// Runs one product `a . b` (the operands as the caller passed them) on its `route`, on the
+/// [`ProductClock`] when it is on. libtorch's CPU ops return when their result is computed, so
+/// the wall time of the call is the product's.
 #[inline]
 fn clocked(
     op: &'static str,
-    gemm: Gemm,
+    route: Route,
     a: &Tensor,
     b: &Tensor,
     product: impl FnOnce() -> Tensor,
@@ -266,17 +287,16 @@ fn clocked(
     if !CLOCK_ON.load(Ordering::Relaxed) {
         return product();
     }
-    let library = route_name(gemm, a, b);
     let start = Instant::now();
     let out = product();
     let time = start.elapsed();
-    let (sa, sb) = (a.size(), b.size());
-    let c = if sa.len() == 3 { sa[0] } else { 1 };
+    let (m, k, n) = dims(a, b);
+    let c = if a.dim() == 3 { a.size()[0] } else { 1 };
     let shape = ProductShape {
         op,
-        cmkn: [c, sa[sa.len() - 2], sa[sa.len() - 1], sb[sb.len() - 1]],
+        cmkn: [c, m, k, n],
         transposed: [is_transposed(a), is_transposed(b)],
-        library,
+        route: route.name(),
     };
     let mut clock = CLOCK.lock().unwrap_or_else(|e| e.into_inner());
     let totals = clock.entry(shape).or_default();
@@ -293,56 +313,51 @@ fn onednn_linear(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
 /// `a . b`: `a [m, k]`, `b [k, n]`.
 pub(crate) fn mm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    clocked("mm", gemm, a, b, || {
-        if is_vector_product(a, b) {
-            vector_product(a, b)
-        } else if on_onednn(gemm, a, b) {
-            onednn_linear(a, &b.tr(), None)
-        } else {
-            a.mm(b)
-        }
+    let route = Route::of(gemm, a, b);
+    clocked("mm", route, a, b, || match route {
+        Route::Vector => vector_product(a, b),
+        Route::Onednn => onednn_linear(a, &b.tr(), None),
+        Route::Libtorch => a.mm(b),
     })
 }
 
 /// `bias + a . b`: `bias [n]`, `a [m, k]`, `b [k, n]`.
 pub(crate) fn addmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    clocked("addmm", gemm, a, b, || {
-        if is_vector_product(a, b) {
-            vector_product(a, b) + bias
-        } else if on_onednn(gemm, a, b) {
+    let route = Route::of(gemm, a, b);
+    clocked("addmm", route, a, b, || match route {
+        Route::Vector => vector_product(a, b) + bias,
+        Route::Onednn => {
             debug_assert_eq!(bias.size(), [b.size()[1]], "one bias per output");
             onednn_linear(a, &b.tr(), Some(bias))
-        } else {
-            bias.addmm(a, b)
         }
+        Route::Libtorch => bias.addmm(a, b),
     })
 }
 
 /// `a . b` per leading index: `a [c, m, k]`, `b [c, k, n]`.
 pub(crate) fn bmm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    clocked("bmm", gemm, a, b, || {
-        if is_vector_product(a, b) {
-            vector_product(a, b)
-        } else if on_onednn(gemm, a, b) {
+    let route = Route::of(gemm, a, b);
+    clocked("bmm", route, a, b, || match route {
+        Route::Vector => vector_product(a, b),
+        Route::Onednn => {
             let each: Vec<Tensor> = (0..a.size()[0])
                 .map(|i| onednn_linear(&a.select(0, i), &b.select(0, i).tr(), None))
                 .collect();
             Tensor::stack(&each, 0)
-        } else {
-            a.bmm(b)
         }
+        Route::Libtorch => a.bmm(b),
     })
 }
 
 /// `bias + a . b` per leading index: `bias [c, 1, n]`, `a [c, m, k]`, `b [c, k, n]`.
 pub(crate) fn baddbmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
-    clocked("baddbmm", gemm, a, b, || {
-        if is_vector_product(a, b) {
-            vector_product(a, b) + bias
-        } else if on_onednn(gemm, a, b) {
+    let route = Route::of(gemm, a, b);
+    clocked("baddbmm", route, a, b, || match route {
+        Route::Vector => vector_product(a, b) + bias,
+        Route::Onednn => {
             let (c, n) = (b.size()[0], b.size()[2]);
             debug_assert_eq!(bias.size(), [c, 1, n], "one bias per output and index");
             let each: Vec<Tensor> = (0..c)
@@ -352,9 +367,8 @@ pub(crate) fn baddbmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tens
                 })
                 .collect();
             Tensor::stack(&each, 0)
-        } else {
-            bias.baddbmm(a, b, 1, 1)
         }
+        Route::Libtorch => bias.baddbmm(a, b, 1, 1),
     })
 }
 
