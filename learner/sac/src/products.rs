@@ -2,13 +2,15 @@
 //! large f32 ones.
 //!
 //! libtorch runs f32 products on MKL and bf16 ones on oneDNN. MKL takes its AVX2 kernel on
-//! every AMD CPU, AVX-512 ones included, while oneDNN picks its kernel by the CPU's features:
-//! on an AMD EPYC Zen 5, one core, a 256x256x256 f32 product ran at 116.8 GFLOPS on MKL and at
-//! 243.2 on oneDNN (199.6 with the conversions to and from oneDNN's tensors);
-//! docs/ARCHITECTURE.md, "bf16 and f32 on the AMD EPYC Zen 5". `SELFTRANSFER_GEMM` picks the
-//! library of the large f32 products: `mkl`, `onednn` or `auto` (oneDNN on AMD CPUs with
-//! AVX-512, MKL elsewhere). The two agree up to rounding, so the choice is part of a run's
-//! identity the way its thread count is.
+//! every AMD CPU, AVX-512 ones included. `SELFTRANSFER_GEMM` picks the library of the f32
+//! products: `mkl` (libtorch's calls), `onednn` (oneDNN's inner product for the large ones, with
+//! conversions to and from its tensors), `rust-gemm` (the `gemm` crate, which reads the tensors
+//! in place at any strides and picks its AVX-512 or AVX2 kernel at run time) or `auto`
+//! (`rust-gemm` on AMD CPUs with AVX-512, MKL elsewhere). On an AMD EPYC Zen 5, one thread, the
+//! 256-wide products of an update ran at 178-206 GFLOPS on the gemm crate, 62-155 on oneDNN
+//! (conversions included) and 88-90 on MKL; docs/ARCHITECTURE.md, "Where an update's time
+//! goes". The libraries agree up to rounding, so the choice is part of a run's identity the way
+//! its thread count is.
 //!
 //! Each function here computes what the libtorch call of the same name does, with the same
 //! operands; on MKL it is that call, except for f32 matrix-vector and outer products
@@ -22,7 +24,7 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// The environment variable that picks the library of the large f32 products.
 pub const GEMM_ENV: &str = "SELFTRANSFER_GEMM";
@@ -37,6 +39,8 @@ pub(crate) const ONEDNN_MIN_DIM: i64 = 64;
 pub enum Gemm {
     Mkl,
     Onednn,
+    /// The `gemm` crate's kernels ([`rust_gemm`]).
+    RustGemm,
 }
 
 impl Gemm {
@@ -45,13 +49,15 @@ impl Gemm {
         match self {
             Self::Mkl => "mkl",
             Self::Onednn => "onednn",
+            Self::RustGemm => "rust-gemm",
         }
     }
 
-    /// `auto`'s choice on this CPU.
+    /// `auto`'s choice on this CPU: the gemm crate where MKL would leave AVX-512 unused (the
+    /// only kind it was measured on), MKL elsewhere.
     fn auto() -> Gemm {
         if amd_with_avx512() {
-            Self::Onednn
+            Self::RustGemm
         } else {
             Self::Mkl
         }
@@ -71,8 +77,9 @@ impl Gemm {
                     "auto" => Ok((Self::auto(), false)),
                     "mkl" => Ok((Self::Mkl, true)),
                     "onednn" => Ok((Self::Onednn, true)),
+                    "rust-gemm" => Ok((Self::RustGemm, true)),
                     _ => Err(format!(
-                        "{GEMM_ENV}={name:?}: not a library (auto, mkl or onednn)"
+                        "{GEMM_ENV}={name:?}: not a library (auto, mkl, onednn or rust-gemm)"
                     )),
                 }
             })
@@ -109,7 +116,7 @@ pub fn describe_gemm() -> Result<String, String> {
     let (gemm, forced) = Gemm::chosen()?;
     let how = if forced {
         format!("forced by {GEMM_ENV}")
-    } else if gemm == Gemm::Onednn {
+    } else if gemm != Gemm::Mkl {
         "auto: an AMD CPU with AVX-512, where MKL runs AVX2".to_owned()
     } else {
         "auto".to_owned()
@@ -125,6 +132,13 @@ pub(crate) fn on_onednn(gemm: Gemm, a: &Tensor, b: &Tensor) -> bool {
     }
     let (m, k, n) = dims(a, b);
     m.min(k).min(n) >= ONEDNN_MIN_DIM
+}
+
+/// Whether `a . b` goes to the gemm crate: f32 CPU operands of any size but zero.
+fn on_rust_gemm(gemm: Gemm, a: &Tensor, b: &Tensor) -> bool {
+    let f32_cpu = |t: &Tensor| t.kind() == Kind::Float && t.device() == Device::Cpu;
+    let (m, k, n) = dims(a, b);
+    gemm == Gemm::RustGemm && f32_cpu(a) && f32_cpu(b) && m.min(k).min(n) > 0
 }
 
 /// `(m, k, n)` of `a [.., m, k] . b [.., k, n]`.
@@ -170,6 +184,8 @@ enum Route {
     Vector,
     /// oneDNN's inner product ([`on_onednn`]'s shapes).
     Onednn,
+    /// The gemm crate ([`rust_gemm`]).
+    RustGemm,
     /// libtorch's call of the same name (MKL in f32, oneDNN in bf16).
     Libtorch,
 }
@@ -180,6 +196,8 @@ impl Route {
             Self::Vector
         } else if on_onednn(gemm, a, b) {
             Self::Onednn
+        } else if on_rust_gemm(gemm, a, b) {
+            Self::RustGemm
         } else {
             Self::Libtorch
         }
@@ -190,6 +208,7 @@ impl Route {
         match self {
             Self::Vector => "vector",
             Self::Onednn => "onednn",
+            Self::RustGemm => "rust-gemm",
             Self::Libtorch => "libtorch",
         }
     }
@@ -220,8 +239,9 @@ static CLOCK: Mutex<BTreeMap<ProductShape, ShapeTotals>> = Mutex::new(BTreeMap::
 
 /// One kind of product an update runs: the call, `a [c, m, k] . b [c, k, n]` (`c` = 1 for the
 /// unbatched calls), whether each operand is a transposed view, and the route it takes:
-/// `vector` ([`is_vector_product`]), `onednn` (the large f32 ones on `Gemm::Onednn`) or
-/// `libtorch` (libtorch's call: MKL in f32, oneDNN in bf16).
+/// `vector` ([`is_vector_product`]), `onednn` (the large f32 ones on `Gemm::Onednn`),
+/// `rust-gemm` (f32 on `Gemm::RustGemm`) or `libtorch` (libtorch's call: MKL in f32, oneDNN in
+/// bf16).
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub struct ProductShape {
     pub op: &'static str,
@@ -310,6 +330,70 @@ fn onednn_linear(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
     x.to_mkldnn().mkldnn_linear(w, bias).to_dense(None, false)
 }
 
+/// `bias + a . b` (`a . b` without a bias) on the gemm crate's kernels: f32 CPU operands
+/// `a [(c,) m, k]`, `b [(c,) k, n]` at any strides (transposed views are read in place),
+/// `bias` broadcastable to the output `[(c,) m, n]`. The kernels run on the calling thread, or
+/// split over as many threads as libtorch has on it (where MKL would split too).
+fn rust_gemm(a: &Tensor, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
+    let (m, k, n) = dims(a, b);
+    let batched = a.dim() == 3;
+    let matrices = if batched { a.size()[0] } else { 1 };
+    let shape: Vec<i64> = if batched {
+        vec![matrices, m, n]
+    } else {
+        vec![m, n]
+    };
+    let mut out = Tensor::empty(&shape, (Kind::Float, Device::Cpu));
+    if let Some(bias) = bias {
+        out.copy_(&bias.expand(&shape, false));
+    }
+    let parallelism = match tch::get_num_threads() {
+        threads if threads > 1 => gemm::Parallelism::Rayon(threads as usize),
+        _ => gemm::Parallelism::None,
+    };
+    // Row and column strides of a matrix, and the step between a batch's matrices.
+    let strides = |t: &Tensor| {
+        let s = t.stride();
+        let r = s.len();
+        let step = if batched { s[0] as isize } else { 0 };
+        (s[r - 2] as isize, s[r - 1] as isize, step)
+    };
+    let ((a_rs, a_cs, a_step), (b_rs, b_cs, b_step), (o_rs, o_cs, o_step)) =
+        (strides(a), strides(b), strides(&out));
+    let (a_ptr, b_ptr) = (a.data_ptr() as *const f32, b.data_ptr() as *const f32);
+    let out_ptr = out.data_ptr() as *mut f32;
+    for i in 0..matrices as isize {
+        // SAFETY: `a`, `b` and `out` are f32 CPU tensors (`on_rust_gemm`); a tensor's data
+        // pointer and element strides address each of its elements, and matrix `i` starts
+        // `i` leading strides on. `out` is new, so no operand overlaps it. The kernels read
+        // `out` only with a bias, which was copied into it.
+        unsafe {
+            gemm::gemm(
+                m as usize,
+                n as usize,
+                k as usize,
+                out_ptr.offset(i * o_step),
+                o_cs,
+                o_rs,
+                bias.is_some(),
+                a_ptr.offset(i * a_step),
+                a_cs,
+                a_rs,
+                b_ptr.offset(i * b_step),
+                b_cs,
+                b_rs,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+    }
+    out
+}
+
 /// `a . b`: `a [m, k]`, `b [k, n]`.
 pub(crate) fn mm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
     count(a, b);
@@ -317,6 +401,7 @@ pub(crate) fn mm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
     clocked("mm", route, a, b, || match route {
         Route::Vector => vector_product(a, b),
         Route::Onednn => onednn_linear(a, &b.tr(), None),
+        Route::RustGemm => rust_gemm(a, b, None),
         Route::Libtorch => a.mm(b),
     })
 }
@@ -331,6 +416,7 @@ pub(crate) fn addmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tensor
             debug_assert_eq!(bias.size(), [b.size()[1]], "one bias per output");
             onednn_linear(a, &b.tr(), Some(bias))
         }
+        Route::RustGemm => rust_gemm(a, b, Some(bias)),
         Route::Libtorch => bias.addmm(a, b),
     })
 }
@@ -347,6 +433,7 @@ pub(crate) fn bmm(gemm: Gemm, a: &Tensor, b: &Tensor) -> Tensor {
                 .collect();
             Tensor::stack(&each, 0)
         }
+        Route::RustGemm => rust_gemm(a, b, None),
         Route::Libtorch => a.bmm(b),
     })
 }
@@ -368,6 +455,7 @@ pub(crate) fn baddbmm(gemm: Gemm, bias: &Tensor, a: &Tensor, b: &Tensor) -> Tens
                 .collect();
             Tensor::stack(&each, 0)
         }
+        Route::RustGemm => rust_gemm(a, b, Some(bias)),
         Route::Libtorch => bias.baddbmm(a, b, 1, 1),
     })
 }
@@ -459,7 +547,7 @@ mod tests {
                 let at = Tensor::randn([2, k, m], opts).transpose(1, 2);
                 let bt = Tensor::randn([2, n, k], opts).transpose(1, 2);
                 let bias = Tensor::randn([2, 1, n], opts);
-                for gemm in [Gemm::Mkl, Gemm::Onednn] {
+                for gemm in [Gemm::Mkl, Gemm::Onednn, Gemm::RustGemm] {
                     let what = format!("{m}x{k}x{n} {}", gemm.name());
                     close(&what, &bmm(gemm, &a, &b), &a.bmm(&b));
                     close(&what, &bmm(gemm, &at, &bt), &at.bmm(&bt));
@@ -507,5 +595,102 @@ mod tests {
         );
         assert!(!on_onednn(Gemm::Onednn, &a, &b));
         assert!(mm(Gemm::Onednn, &a, &b).equal(&a.mm(&b)));
+        assert!(!on_rust_gemm(Gemm::RustGemm, &a, &b));
+        assert!(mm(Gemm::RustGemm, &a, &b).equal(&a.mm(&b)));
+    }
+
+    /// Every product on the gemm crate, at the update's shapes and uneven small ones,
+    /// contiguous and transposed operands, with and without a bias, unbatched and batched:
+    /// libtorch's values up to f32 rounding, on one thread and split over two.
+    #[test]
+    fn rust_gemm_products_equal_libtorchs_calls() {
+        tch::manual_seed(6);
+        let opts = (Kind::Float, Device::Cpu);
+        let close = |what: &str, x: &Tensor, y: &Tensor| {
+            assert_eq!(x.size(), y.size(), "{what}");
+            let scale = y.abs().max().double_value(&[]);
+            let diff = (x - y).abs().max().double_value(&[]);
+            assert!(scale > 0.0, "{what}: zero");
+            assert!(diff <= 1e-5 * scale, "{what}: {diff} apart (scale {scale})");
+        };
+        let threads = tch::get_num_threads();
+        for (m, k, n) in [
+            (256, 256, 256),
+            (256, 14, 256),
+            (256, 256, 6),
+            (7, 3, 5),
+            (1, 9, 2),
+        ] {
+            let a = Tensor::randn([m, k], opts);
+            let b = Tensor::randn([k, n], opts);
+            assert!(on_rust_gemm(Gemm::RustGemm, &a, &b), "{m}x{k}x{n} routes");
+            assert!(!on_rust_gemm(Gemm::Mkl, &a, &b) && !on_rust_gemm(Gemm::Onednn, &a, &b));
+            let at = Tensor::randn([k, m], opts).tr();
+            let bt = Tensor::randn([n, k], opts).tr();
+            let bias = Tensor::randn([n], opts);
+            let a2 = Tensor::randn([2, k, m], opts).transpose(1, 2);
+            let b2 = Tensor::randn([2, k, n], opts);
+            let bias2 = Tensor::randn([2, 1, n], opts);
+            for split in [1, 2] {
+                tch::set_num_threads(split);
+                let what = |op: &str| format!("{op} {m}x{k}x{n} on {split} threads");
+                let g = Gemm::RustGemm;
+                close(&what("mm"), &mm(g, &a, &b), &a.mm(&b));
+                close(&what("mm of transposes"), &mm(g, &at, &bt), &at.mm(&bt));
+                close(
+                    &what("addmm"),
+                    &addmm(g, &bias, &at, &b),
+                    &bias.addmm(&at, &b),
+                );
+                close(&what("bmm"), &bmm(g, &a2, &b2), &a2.bmm(&b2));
+                close(
+                    &what("baddbmm"),
+                    &baddbmm(g, &bias2, &a2, &b2),
+                    &bias2.baddbmm(&a2, &b2, 1, 1),
+                );
+            }
+        }
+        tch::set_num_threads(threads);
+    }
+
+    /// `rust_gemm` writes its output into uninitialised memory and relies on the gemm crate
+    /// not reading the destination when told not to: a destination full of NaN stays out of
+    /// the result.
+    #[test]
+    fn gemm_crate_ignores_an_unread_destination() {
+        let (m, k, n) = (33, 17, 65);
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 - 3.0).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 - 2.0).collect();
+        let mut out = vec![f32::NAN; m * n];
+        // SAFETY: row-major buffers of exactly m x k, k x n and m x n elements.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                out.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+        for i in 0..m {
+            for j in 0..n {
+                let want: f32 = (0..k).map(|l| a[i * k + l] * b[l * n + j]).sum();
+                assert_eq!(out[i * n + j], want, "({i}, {j})");
+            }
+        }
     }
 }

@@ -451,9 +451,9 @@ mod tests {
     }
 
     #[test]
-    fn onednn_and_mkl_gradients_agree() {
-        // Layers wide enough for oneDNN (products.rs): both libraries, both chain orders, the
-        // same gradients up to f32 rounding.
+    fn every_librarys_gradients_agree_with_mkls() {
+        // Layers wide enough for oneDNN (products.rs): oneDNN and the gemm crate against MKL,
+        // both chain orders, the same gradients up to f32 rounding.
         let wide = 2 * crate::products::ONEDNN_MIN_DIM;
         let (obs_dim, act_dim, rows) = (5, 3, wide);
         let layer = Tensor::zeros([rows, wide], (Kind::Float, Device::Cpu));
@@ -474,11 +474,15 @@ mod tests {
         let worker = grads::ChainWorker::start();
         let run = |gemm, worker| agent.manual_gradients(&batch, gemm, worker);
         let mkl = run(Gemm::Mkl, None);
-        for worker in [None, Some(&worker)] {
-            let onednn = run(Gemm::Onednn, worker);
-            let pairs = mkl.actor.iter().zip(&onednn.actor);
+        let others = [Gemm::Onednn, Gemm::RustGemm];
+        for (gemm, worker) in others
+            .into_iter()
+            .flat_map(|g| [(g, None), (g, Some(&worker))])
+        {
+            let other = run(gemm, worker);
+            let pairs = mkl.actor.iter().zip(&other.actor);
             for (i, (a, b)) in pairs
-                .chain(mkl.critic.iter().zip(&onednn.critic))
+                .chain(mkl.critic.iter().zip(&other.critic))
                 .enumerate()
             {
                 let scale = a.abs().max().double_value(&[]);
@@ -486,12 +490,12 @@ mod tests {
                 assert!(scale > 0.0, "gradient {i} is zero");
                 assert!(
                     diff < 1e-4 * scale,
-                    "gradient {i}: {diff} apart (scale {scale})"
+                    "{gemm:?} gradient {i}: {diff} apart (scale {scale})"
                 );
             }
-            assert!((mkl.critic_loss - onednn.critic_loss).abs() < 1e-4 * mkl.critic_loss);
+            assert!((mkl.critic_loss - other.critic_loss).abs() < 1e-4 * mkl.critic_loss);
             assert!(
-                (mkl.actor_loss - onednn.actor_loss).abs() < 1e-4 * (1.0 + mkl.actor_loss.abs())
+                (mkl.actor_loss - other.actor_loss).abs() < 1e-4 * (1.0 + mkl.actor_loss.abs())
             );
         }
     }
@@ -515,7 +519,7 @@ mod tests {
             let mut agent = Sac::new(cfg, obs_dim, scale, 1, Device::Cpu);
             let batch = random_batch(rows, obs_dim, act_dim, 2);
             agent.draw_noise(rows as i64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2));
-            for gemm in [Gemm::Mkl, Gemm::Onednn] {
+            for gemm in [Gemm::Mkl, Gemm::Onednn, Gemm::RustGemm] {
                 let before = crate::products::FLOPS.with(|f| f.get());
                 agent.manual_gradients(&batch, gemm, None);
                 let counted = crate::products::FLOPS.with(|f| f.get()) - before;
