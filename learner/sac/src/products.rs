@@ -148,12 +148,13 @@ fn dims(a: &Tensor, b: &Tensor) -> (i64, i64, i64) {
 }
 
 /// Whether `a . b` is an f32 matrix times a vector (`n = 1`) or an f32 outer product
-/// (`k = 1`), which [`vector_product`] computes. libtorch's f32 matrix kernels take these
-/// slowly: at the critics' output layer (`[2, 256, 256] . [2, 256, 1]`, its weight gradient
-/// and the `k = 1` product of its backward pass) a call ran at 1.2-2.0 GFLOPS, 130-220 us,
-/// about 10% of an f32 update; `vector_product` took 25-43 us (`bench sac`'s product shapes,
-/// AMD EPYC Zen 5, one thread). In bf16, libtorch's `mv` was the slower (133 against 56-83
-/// us), so bf16 products keep libtorch's matrix calls.
+/// (`k = 1`), which [`vector_product`] computes (on `Gemm::RustGemm`, the outer products
+/// only). libtorch's f32 matrix kernels take these slowly: at the critics' output layer
+/// (`[2, 256, 256] . [2, 256, 1]`, its weight gradient and the `k = 1` product of its backward
+/// pass) a call ran at 1.2-2.0 GFLOPS, 130-220 us, about 10% of an f32 update;
+/// `vector_product` took 25-43 us (`bench sac`'s product shapes, AMD EPYC Zen 5, one thread).
+/// In bf16, libtorch's `mv` was the slower (133 against 56-83 us), so bf16 products keep
+/// libtorch's matrix calls.
 pub(crate) fn is_vector_product(a: &Tensor, b: &Tensor) -> bool {
     let (_, k, n) = dims(a, b);
     (k == 1 || n == 1) && a.kind() == Kind::Float && b.kind() == Kind::Float
@@ -192,12 +193,15 @@ enum Route {
 
 impl Route {
     fn of(gemm: Gemm, a: &Tensor, b: &Tensor) -> Route {
-        if is_vector_product(a, b) {
+        let (_, k, _) = dims(a, b);
+        // The gemm crate takes matrix-vector products too (one thread, Zen 5: 28-34 GFLOPS
+        // against `mv`'s 13-14), but not outer products (17 against the broadcast's 27).
+        if on_rust_gemm(gemm, a, b) && k > 1 {
+            Self::RustGemm
+        } else if is_vector_product(a, b) {
             Self::Vector
         } else if on_onednn(gemm, a, b) {
             Self::Onednn
-        } else if on_rust_gemm(gemm, a, b) {
-            Self::RustGemm
         } else {
             Self::Libtorch
         }
@@ -335,6 +339,20 @@ fn onednn_linear(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
 /// `bias` broadcastable to the output `[(c,) m, n]`. The kernels run on the calling thread, or
 /// split over as many threads as libtorch has on it (where MKL would split too).
 fn rust_gemm(a: &Tensor, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
+    let parallelism = match tch::get_num_threads() {
+        threads if threads > 1 => gemm::Parallelism::Rayon(threads as usize),
+        _ => gemm::Parallelism::None,
+    };
+    rust_gemm_split(a, b, bias, parallelism)
+}
+
+/// [`rust_gemm`] on the given threads.
+fn rust_gemm_split(
+    a: &Tensor,
+    b: &Tensor,
+    bias: Option<&Tensor>,
+    parallelism: gemm::Parallelism,
+) -> Tensor {
     let (m, k, n) = dims(a, b);
     let batched = a.dim() == 3;
     let matrices = if batched { a.size()[0] } else { 1 };
@@ -347,10 +365,6 @@ fn rust_gemm(a: &Tensor, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
     if let Some(bias) = bias {
         out.copy_(&bias.expand(&shape, false));
     }
-    let parallelism = match tch::get_num_threads() {
-        threads if threads > 1 => gemm::Parallelism::Rayon(threads as usize),
-        _ => gemm::Parallelism::None,
-    };
     // Row and column strides of a matrix, and the step between a batch's matrices.
     let strides = |t: &Tensor| {
         let s = t.stride();
@@ -601,7 +615,7 @@ mod tests {
 
     /// Every product on the gemm crate, at the update's shapes and uneven small ones,
     /// contiguous and transposed operands, with and without a bias, unbatched and batched:
-    /// libtorch's values up to f32 rounding, on one thread and split over two.
+    /// libtorch's values up to f32 rounding; split over two threads, its own values exactly.
     #[test]
     fn rust_gemm_products_equal_libtorchs_calls() {
         tch::manual_seed(6);
@@ -613,7 +627,6 @@ mod tests {
             assert!(scale > 0.0, "{what}: zero");
             assert!(diff <= 1e-5 * scale, "{what}: {diff} apart (scale {scale})");
         };
-        let threads = tch::get_num_threads();
         for (m, k, n) in [
             (256, 256, 256),
             (256, 14, 256),
@@ -631,26 +644,27 @@ mod tests {
             let a2 = Tensor::randn([2, k, m], opts).transpose(1, 2);
             let b2 = Tensor::randn([2, k, n], opts);
             let bias2 = Tensor::randn([2, 1, n], opts);
-            for split in [1, 2] {
-                tch::set_num_threads(split);
-                let what = |op: &str| format!("{op} {m}x{k}x{n} on {split} threads");
-                let g = Gemm::RustGemm;
-                close(&what("mm"), &mm(g, &a, &b), &a.mm(&b));
-                close(&what("mm of transposes"), &mm(g, &at, &bt), &at.mm(&bt));
-                close(
-                    &what("addmm"),
-                    &addmm(g, &bias, &at, &b),
-                    &bias.addmm(&at, &b),
-                );
-                close(&what("bmm"), &bmm(g, &a2, &b2), &a2.bmm(&b2));
-                close(
-                    &what("baddbmm"),
-                    &baddbmm(g, &bias2, &a2, &b2),
-                    &bias2.baddbmm(&a2, &b2, 1, 1),
-                );
-            }
+            let what = |op: &str| format!("{op} {m}x{k}x{n}");
+            let g = Gemm::RustGemm;
+            close(&what("mm"), &mm(g, &a, &b), &a.mm(&b));
+            close(&what("mm of transposes"), &mm(g, &at, &bt), &at.mm(&bt));
+            close(
+                &what("addmm"),
+                &addmm(g, &bias, &at, &b),
+                &bias.addmm(&at, &b),
+            );
+            close(&what("bmm"), &bmm(g, &a2, &b2), &a2.bmm(&b2));
+            close(
+                &what("baddbmm"),
+                &baddbmm(g, &bias2, &a2, &b2),
+                &bias2.baddbmm(&a2, &b2, 1, 1),
+            );
+            // Split over two threads (the products of a serial update on two libtorch
+            // threads): its own values on one thread, bit for bit.
+            let one = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::None);
+            let two = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::Rayon(2));
+            assert!(one.equal(&two), "{} split in two", what("baddbmm"));
         }
-        tch::set_num_threads(threads);
     }
 
     /// `rust_gemm` writes its output into uninitialised memory and relies on the gemm crate
