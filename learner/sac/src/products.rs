@@ -354,6 +354,14 @@ fn rust_gemm_split(
     parallelism: gemm::Parallelism,
 ) -> Tensor {
     let (m, k, n) = dims(a, b);
+    let (a_size, b_size) = (a.size(), b.size());
+    // The kernels read what the shapes say: a mismatch libtorch would refuse must not reach them.
+    assert!(
+        a_size.len() == b_size.len()
+            && (a_size.len() == 2 || (a_size.len() == 3 && a_size[0] == b_size[0]))
+            && a_size[a_size.len() - 1] == b_size[b_size.len() - 2],
+        "rust_gemm: {a_size:?} . {b_size:?} is not a (batched) matrix product"
+    );
     let batched = a.dim() == 3;
     let matrices = if batched { a.size()[0] } else { 1 };
     let shape: Vec<i64> = if batched {
@@ -665,6 +673,19 @@ mod tests {
             let two = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::Rayon(2));
             assert!(one.equal(&two), "{} split in two", what("baddbmm"));
         }
+    }
+
+    /// The gemm crate reads what the shapes say, so a product libtorch would refuse stops
+    /// before it reaches the kernels.
+    #[test]
+    #[should_panic(expected = "is not a (batched) matrix product")]
+    fn rust_gemm_refuses_mismatched_shapes() {
+        let opts = (Kind::Float, Device::Cpu);
+        let _ = mm(
+            Gemm::RustGemm,
+            &Tensor::ones([4, 3], opts),
+            &Tensor::ones([5, 2], opts),
+        );
     }
 
     /// `rust_gemm` writes its output into uninitialised memory and relies on the gemm crate
