@@ -188,53 +188,55 @@ mod tests {
 
     #[test]
     fn the_fused_f32_step_equals_the_tensor_step() {
-        tch::manual_seed(3);
-        let x0 = Tensor::randn([1000], (tch::Kind::Float, tch::Device::Cpu));
-        let (mut fused_x, mut plain_x) = (x0.copy(), x0.to_kind(tch::Kind::Double));
-        let mut fused = Adam::new(&fused_x, 3e-3, 1e-8);
-        let mut plain = Adam::new(&plain_x, 3e-3, 1e-8); // f64: the tensor path
-        for _ in 0..50 {
-            let grad = Tensor::randn([1000], (tch::Kind::Float, tch::Device::Cpu));
-            fused.step(&mut fused_x, &grad);
-            plain.step(&mut plain_x, &grad.to_kind(tch::Kind::Double));
-        }
-        let diff = (fused_x.to_kind(tch::Kind::Double) - &plain_x)
-            .abs()
-            .max()
-            .double_value(&[]);
-        let moved = (plain_x - x0.to_kind(tch::Kind::Double))
-            .abs()
-            .max()
-            .double_value(&[]);
-        assert!(moved > 0.05, "the parameters moved {moved}");
-        assert!(
-            diff < 1e-5,
-            "fused f32 and tensor f64 steps differ by {diff}"
-        );
-        let named: HashMap<_, _> = fused.state("opt").into_iter().collect();
-        assert_eq!(named["opt.step"].int64_value(&[]), 50);
+        selftransfer_policy::with_torch_seed(3, || {
+            let x0 = Tensor::randn([1000], (tch::Kind::Float, tch::Device::Cpu));
+            let (mut fused_x, mut plain_x) = (x0.copy(), x0.to_kind(tch::Kind::Double));
+            let mut fused = Adam::new(&fused_x, 3e-3, 1e-8);
+            let mut plain = Adam::new(&plain_x, 3e-3, 1e-8); // f64: the tensor path
+            for _ in 0..50 {
+                let grad = Tensor::randn([1000], (tch::Kind::Float, tch::Device::Cpu));
+                fused.step(&mut fused_x, &grad);
+                plain.step(&mut plain_x, &grad.to_kind(tch::Kind::Double));
+            }
+            let diff = (fused_x.to_kind(tch::Kind::Double) - &plain_x)
+                .abs()
+                .max()
+                .double_value(&[]);
+            let moved = (plain_x - x0.to_kind(tch::Kind::Double))
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(moved > 0.05, "the parameters moved {moved}");
+            assert!(
+                diff < 1e-5,
+                "fused f32 and tensor f64 steps differ by {diff}"
+            );
+            let named: HashMap<_, _> = fused.state("opt").into_iter().collect();
+            assert_eq!(named["opt.step"].int64_value(&[]), 50);
+        })
     }
 
     #[test]
     fn a_step_on_per_parameter_gradients_equals_one_on_their_concatenation() {
-        tch::manual_seed(4);
-        let x0 = Tensor::randn([30], (tch::Kind::Float, tch::Device::Cpu));
-        let (mut a, mut b) = (x0.copy(), x0.copy());
-        let (mut opt_a, mut opt_b) = (Adam::new(&a, 1e-2, 1e-8), Adam::new(&b, 1e-2, 1e-8));
-        for _ in 0..5 {
-            let grads = [
-                Tensor::randn([4, 5], (tch::Kind::Float, tch::Device::Cpu)),
-                Tensor::randn([10], (tch::Kind::Float, tch::Device::Cpu)),
-            ];
-            let flat = Tensor::cat(&[grads[0].flatten(0, -1), grads[1].shallow_clone()], 0);
-            opt_a.step_grads(&mut a, &grads);
-            opt_b.step(&mut b, &flat);
-        }
-        assert_eq!(
-            Vec::<f32>::try_from(&a).unwrap(),
-            Vec::<f32>::try_from(&b).unwrap()
-        );
-        assert_eq!(opt_a.step, 5);
+        selftransfer_policy::with_torch_seed(4, || {
+            let x0 = Tensor::randn([30], (tch::Kind::Float, tch::Device::Cpu));
+            let (mut a, mut b) = (x0.copy(), x0.copy());
+            let (mut opt_a, mut opt_b) = (Adam::new(&a, 1e-2, 1e-8), Adam::new(&b, 1e-2, 1e-8));
+            for _ in 0..5 {
+                let grads = [
+                    Tensor::randn([4, 5], (tch::Kind::Float, tch::Device::Cpu)),
+                    Tensor::randn([10], (tch::Kind::Float, tch::Device::Cpu)),
+                ];
+                let flat = Tensor::cat(&[grads[0].flatten(0, -1), grads[1].shallow_clone()], 0);
+                opt_a.step_grads(&mut a, &grads);
+                opt_b.step(&mut b, &flat);
+            }
+            assert_eq!(
+                Vec::<f32>::try_from(&a).unwrap(),
+                Vec::<f32>::try_from(&b).unwrap()
+            );
+            assert_eq!(opt_a.step, 5);
+        })
     }
 
     #[test]

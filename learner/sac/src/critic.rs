@@ -101,26 +101,27 @@ mod tests {
 
     #[test]
     fn fused_critics_equal_two_separate_mlps() {
-        tch::manual_seed(0);
-        let critic = TwinCritic::new(3, 2, &[8, 8], Device::Cpu);
-        let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
-        let act = Tensor::randn([5, 2], (Kind::Float, Device::Cpu));
-        let q = critic.forward(&obs, &act);
-        assert_eq!(q.size(), [2, 5]);
-        let x = Tensor::cat(&[&obs, &act], 1);
-        for k in 0..2 {
-            let mut h = x.shallow_clone();
-            for (i, (w, b)) in critic.layers.iter().enumerate() {
-                h = h.matmul(&w.get(k)) + b.get(k);
-                if i < 2 {
-                    h = h.relu();
+        selftransfer_policy::with_torch_seed(0, || {
+            let critic = TwinCritic::new(3, 2, &[8, 8], Device::Cpu);
+            let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
+            let act = Tensor::randn([5, 2], (Kind::Float, Device::Cpu));
+            let q = critic.forward(&obs, &act);
+            assert_eq!(q.size(), [2, 5]);
+            let x = Tensor::cat(&[&obs, &act], 1);
+            for k in 0..2 {
+                let mut h = x.shallow_clone();
+                for (i, (w, b)) in critic.layers.iter().enumerate() {
+                    h = h.matmul(&w.get(k)) + b.get(k);
+                    if i < 2 {
+                        h = h.relu();
+                    }
                 }
+                let diff = (h.squeeze_dim(-1) - q.get(k)).abs().max().double_value(&[]);
+                assert!(diff < 1e-5, "critic {k}: {diff}");
             }
-            let diff = (h.squeeze_dim(-1) - q.get(k)).abs().max().double_value(&[]);
-            assert!(diff < 1e-5, "critic {k}: {diff}");
-        }
-        let q16 = TwinCritic::forward_layers(&critic.layers_as(Precision::Bf16), &obs, &act);
-        assert!((q16 - &q).abs().max().double_value(&[]) < 0.05);
+            let q16 = TwinCritic::forward_layers(&critic.layers_as(Precision::Bf16), &obs, &act);
+            assert!((q16 - &q).abs().max().double_value(&[]) < 0.05);
+        })
     }
 
     #[test]

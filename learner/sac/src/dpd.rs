@@ -348,7 +348,9 @@ mod tests {
     fn a_step_moves_only_the_students_actor_toward_the_teacher() {
         let (mut student, teacher) = (sac(1), sac(2));
         let mut d = Distiller::new(DpdConfig::default(), &student);
-        let obs = tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)));
+        let obs = selftransfer_policy::with_torch_seed(11, || {
+            tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)))
+        });
         let snapshot = |s: &Sac| {
             (
                 s.actor.params.flat.copy(),
@@ -388,7 +390,9 @@ mod tests {
     #[test]
     fn the_student_q_is_read_where_configured() {
         let teacher = sac(2);
-        let obs = tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)));
+        let obs = selftransfer_policy::with_torch_seed(11, || {
+            tch::no_grad(|| Tensor::randn([64, 3], (Kind::Float, Device::Cpu)))
+        });
         let teacher_better = |student_q: StudentQ| {
             let mut student = sac(1);
             tch::no_grad(|| {

@@ -7,10 +7,10 @@
 //! conversions to and from its tensors), `rust-gemm` (the `gemm` crate, which reads the tensors
 //! in place at any strides and picks its AVX-512 or AVX2 kernel at run time) or `auto`
 //! (`rust-gemm` on AMD CPUs with AVX-512, MKL elsewhere). On an AMD EPYC Zen 5, one thread, the
-//! 256-wide products of an update ran at 178-206 GFLOPS on the gemm crate, 62-155 on oneDNN
-//! (conversions included) and 88-90 on MKL; docs/ARCHITECTURE.md, "Where an update's time
-//! goes". The libraries agree up to rounding, so the choice is part of a run's identity the way
-//! its thread count is.
+//! 256-wide products of an update ran at 147-190 GFLOPS on the gemm crate, 78-144 on oneDNN
+//! (conversions included) and 73-85 on MKL, in the same rounds (`bench sac`'s product table;
+//! docs/ARCHITECTURE.md, "The gemm crate"). The libraries agree up to rounding, so the choice
+//! is part of a run's identity the way its thread count is.
 //!
 //! Each function here computes what the libtorch call of the same name does, with the same
 //! operands; on MKL it is that call, except for f32 matrix-vector and outer products
@@ -194,8 +194,8 @@ enum Route {
 impl Route {
     fn of(gemm: Gemm, a: &Tensor, b: &Tensor) -> Route {
         let (_, k, _) = dims(a, b);
-        // The gemm crate takes matrix-vector products too (one thread, Zen 5: 28-34 GFLOPS
-        // against `mv`'s 13-14), but not outer products (17 against the broadcast's 27).
+        // The gemm crate takes matrix-vector products too (single products, one thread, Zen 5:
+        // 28-34 GFLOPS against `mv`'s 13-14), not outer products (17 against the broadcast's 27).
         if on_rust_gemm(gemm, a, b) && k > 1 {
             Self::RustGemm
         } else if is_vector_product(a, b) {
@@ -487,60 +487,63 @@ mod tests {
     use super::*;
     use tch::Device;
 
+    /// `x` and `y` have one shape and agree up to f32 rounding, `y` not all zero.
+    fn close(what: &str, x: &Tensor, y: &Tensor) {
+        assert_eq!(x.size(), y.size(), "{what}");
+        let scale = y.abs().max().double_value(&[]);
+        let diff = (x - y).abs().max().double_value(&[]);
+        assert!(scale > 0.0, "{what}: zero");
+        assert!(diff <= 1e-5 * scale, "{what}: {diff} apart (scale {scale})");
+    }
+
     /// Every product on both libraries, large (oneDNN) and small (MKL either way) shapes,
     /// contiguous and transposed operands: the same values up to f32 rounding.
     #[test]
     fn onednn_products_equal_mkl_ones() {
-        tch::manual_seed(3);
-        let opts = (Kind::Float, Device::Cpu);
-        let close = |what: &str, x: &Tensor, y: &Tensor| {
-            assert_eq!(x.size(), y.size(), "{what}");
-            let scale = y.abs().max().double_value(&[]);
-            let diff = (x - y).abs().max().double_value(&[]);
-            assert!(scale > 0.0, "{what}: zero");
-            assert!(diff <= 1e-5 * scale, "{what}: {diff} apart (scale {scale})");
-        };
-        for (m, k, n) in [
-            (256, 256, 256),
-            (128, 96, 64),
-            (256, 18, 256),
-            (256, 256, 1),
-        ] {
-            let a = Tensor::randn([m, k], opts);
-            let b = Tensor::randn([k, n], opts);
-            let large = m.min(k).min(n) >= ONEDNN_MIN_DIM;
-            assert_eq!(on_onednn(Gemm::Onednn, &a, &b), large, "{m}x{k}x{n} routes");
-            assert!(!on_onednn(Gemm::Mkl, &a, &b));
-            let bias = Tensor::randn([n], opts);
-            let at = Tensor::randn([k, m], opts).tr(); // transposed operands, as in backward passes
-            let bt = Tensor::randn([n, k], opts).tr();
-            for (what, x, y) in [
-                ("mm", mm(Gemm::Onednn, &a, &b), a.mm(&b)),
-                ("mm of transposes", mm(Gemm::Onednn, &at, &bt), at.mm(&bt)),
-                (
-                    "addmm",
-                    addmm(Gemm::Onednn, &bias, &a, &b),
-                    bias.addmm(&a, &b),
-                ),
+        selftransfer_policy::with_torch_seed(3, || {
+            let opts = (Kind::Float, Device::Cpu);
+            for (m, k, n) in [
+                (256, 256, 256),
+                (128, 96, 64),
+                (256, 18, 256),
+                (256, 256, 1),
             ] {
-                close(&format!("{what} {m}x{k}x{n}"), &x, &y);
+                let a = Tensor::randn([m, k], opts);
+                let b = Tensor::randn([k, n], opts);
+                let large = m.min(k).min(n) >= ONEDNN_MIN_DIM;
+                assert_eq!(on_onednn(Gemm::Onednn, &a, &b), large, "{m}x{k}x{n} routes");
+                assert!(!on_onednn(Gemm::Mkl, &a, &b));
+                let bias = Tensor::randn([n], opts);
+                let at = Tensor::randn([k, m], opts).tr(); // transposed operands, as in backward passes
+                let bt = Tensor::randn([n, k], opts).tr();
+                for (what, x, y) in [
+                    ("mm", mm(Gemm::Onednn, &a, &b), a.mm(&b)),
+                    ("mm of transposes", mm(Gemm::Onednn, &at, &bt), at.mm(&bt)),
+                    (
+                        "addmm",
+                        addmm(Gemm::Onednn, &bias, &a, &b),
+                        bias.addmm(&a, &b),
+                    ),
+                ] {
+                    close(&format!("{what} {m}x{k}x{n}"), &x, &y);
+                }
+                let a2 = Tensor::randn([2, m, k], opts);
+                let b2 = Tensor::randn([2, n, k], opts).transpose(1, 2);
+                let bias2 = Tensor::randn([2, 1, n], opts);
+                let routes = on_onednn(Gemm::Onednn, &a2, &b2);
+                assert_eq!(routes, large, "batched {m}x{k}x{n} routes");
+                close(
+                    &format!("bmm {m}x{k}x{n}"),
+                    &bmm(Gemm::Onednn, &a2, &b2),
+                    &a2.bmm(&b2),
+                );
+                close(
+                    &format!("baddbmm {m}x{k}x{n}"),
+                    &baddbmm(Gemm::Onednn, &bias2, &a2, &b2),
+                    &bias2.baddbmm(&a2, &b2, 1, 1),
+                );
             }
-            let a2 = Tensor::randn([2, m, k], opts);
-            let b2 = Tensor::randn([2, n, k], opts).transpose(1, 2);
-            let bias2 = Tensor::randn([2, 1, n], opts);
-            let routes = on_onednn(Gemm::Onednn, &a2, &b2);
-            assert_eq!(routes, large, "batched {m}x{k}x{n} routes");
-            close(
-                &format!("bmm {m}x{k}x{n}"),
-                &bmm(Gemm::Onednn, &a2, &b2),
-                &a2.bmm(&b2),
-            );
-            close(
-                &format!("baddbmm {m}x{k}x{n}"),
-                &baddbmm(Gemm::Onednn, &bias2, &a2, &b2),
-                &bias2.baddbmm(&a2, &b2, 1, 1),
-            );
-        }
+        })
     }
 
     /// Matrix-vector (`n = 1`) and outer (`k = 1`) products, as the critics' output layer makes
@@ -548,64 +551,66 @@ mod tests {
     /// on either library, in f32 on the vector kernels and in bf16 on libtorch's own calls.
     #[test]
     fn vector_products_equal_libtorchs_calls() {
-        tch::manual_seed(5);
-        for (kind, tol) in [(Kind::Float, 1e-5), (Kind::BFloat16, 2e-2)] {
-            let opts = (kind, Device::Cpu);
-            let close = |what: &str, x: &Tensor, y: &Tensor| {
-                assert_eq!(x.size(), y.size(), "{what}");
-                assert_eq!(x.kind(), y.kind(), "{what}");
-                let (x, y) = (x.to_kind(Kind::Float), y.to_kind(Kind::Float));
-                let scale = y.abs().max().double_value(&[]);
-                let diff = (&x - &y).abs().max().double_value(&[]);
-                assert!(
-                    diff <= tol * scale,
-                    "{what} {kind:?}: {diff} apart (scale {scale})"
-                );
-            };
-            for (m, k, n) in [(256, 256, 1), (256, 1, 256), (7, 1, 1)] {
-                let a = Tensor::randn([2, m, k], opts);
-                let b = Tensor::randn([2, k, n], opts);
-                assert_eq!(is_vector_product(&a, &b), kind == Kind::Float);
-                let at = Tensor::randn([2, k, m], opts).transpose(1, 2);
-                let bt = Tensor::randn([2, n, k], opts).transpose(1, 2);
-                let bias = Tensor::randn([2, 1, n], opts);
-                for gemm in [Gemm::Mkl, Gemm::Onednn, Gemm::RustGemm] {
-                    let what = format!("{m}x{k}x{n} {}", gemm.name());
-                    close(&what, &bmm(gemm, &a, &b), &a.bmm(&b));
-                    close(&what, &bmm(gemm, &at, &bt), &at.bmm(&bt));
-                    close(
-                        &what,
-                        &baddbmm(gemm, &bias, &at, &b),
-                        &bias.baddbmm(&at, &b, 1, 1),
+        selftransfer_policy::with_torch_seed(5, || {
+            for (kind, tol) in [(Kind::Float, 1e-5), (Kind::BFloat16, 2e-2)] {
+                let opts = (kind, Device::Cpu);
+                let close = |what: &str, x: &Tensor, y: &Tensor| {
+                    assert_eq!(x.size(), y.size(), "{what}");
+                    assert_eq!(x.kind(), y.kind(), "{what}");
+                    let (x, y) = (x.to_kind(Kind::Float), y.to_kind(Kind::Float));
+                    let scale = y.abs().max().double_value(&[]);
+                    let diff = (&x - &y).abs().max().double_value(&[]);
+                    assert!(
+                        diff <= tol * scale,
+                        "{what} {kind:?}: {diff} apart (scale {scale})"
                     );
-                    let (a0, b0, bt0) = (a.select(0, 0), b.select(0, 0), bt.select(0, 0));
-                    let bias0 = bias.select(0, 0).view([-1]);
-                    close(&what, &mm(gemm, &a0, &bt0), &a0.mm(&bt0));
-                    close(
-                        &what,
-                        &addmm(gemm, &bias0, &a0, &b0),
-                        &bias0.addmm(&a0, &b0),
-                    );
+                };
+                for (m, k, n) in [(256, 256, 1), (256, 1, 256), (7, 1, 1)] {
+                    let a = Tensor::randn([2, m, k], opts);
+                    let b = Tensor::randn([2, k, n], opts);
+                    assert_eq!(is_vector_product(&a, &b), kind == Kind::Float);
+                    let at = Tensor::randn([2, k, m], opts).transpose(1, 2);
+                    let bt = Tensor::randn([2, n, k], opts).transpose(1, 2);
+                    let bias = Tensor::randn([2, 1, n], opts);
+                    for gemm in [Gemm::Mkl, Gemm::Onednn, Gemm::RustGemm] {
+                        let what = format!("{m}x{k}x{n} {}", gemm.name());
+                        close(&what, &bmm(gemm, &a, &b), &a.bmm(&b));
+                        close(&what, &bmm(gemm, &at, &bt), &at.bmm(&bt));
+                        close(
+                            &what,
+                            &baddbmm(gemm, &bias, &at, &b),
+                            &bias.baddbmm(&at, &b, 1, 1),
+                        );
+                        let (a0, b0, bt0) = (a.select(0, 0), b.select(0, 0), bt.select(0, 0));
+                        let bias0 = bias.select(0, 0).view([-1]);
+                        close(&what, &mm(gemm, &a0, &bt0), &a0.mm(&bt0));
+                        close(
+                            &what,
+                            &addmm(gemm, &bias0, &a0, &b0),
+                            &bias0.addmm(&a0, &b0),
+                        );
+                    }
                 }
             }
-        }
+        })
     }
 
     #[test]
     fn mkl_products_are_libtorchs_calls() {
-        tch::manual_seed(4);
-        let opts = (Kind::Float, Device::Cpu);
-        let (a, b) = (
-            Tensor::randn([256, 256], opts),
-            Tensor::randn([256, 256], opts),
-        );
-        assert!(mm(Gemm::Mkl, &a, &b).equal(&a.mm(&b)));
-        let (a2, b2) = (
-            a.unsqueeze(0).repeat([2, 1, 1]),
-            b.unsqueeze(0).repeat([2, 1, 1]),
-        );
-        let bias2 = Tensor::randn([2, 1, 256], opts);
-        assert!(baddbmm(Gemm::Mkl, &bias2, &a2, &b2).equal(&bias2.baddbmm(&a2, &b2, 1, 1)));
+        selftransfer_policy::with_torch_seed(4, || {
+            let opts = (Kind::Float, Device::Cpu);
+            let (a, b) = (
+                Tensor::randn([256, 256], opts),
+                Tensor::randn([256, 256], opts),
+            );
+            assert!(mm(Gemm::Mkl, &a, &b).equal(&a.mm(&b)));
+            let (a2, b2) = (
+                a.unsqueeze(0).repeat([2, 1, 1]),
+                b.unsqueeze(0).repeat([2, 1, 1]),
+            );
+            let bias2 = Tensor::randn([2, 1, 256], opts);
+            assert!(baddbmm(Gemm::Mkl, &bias2, &a2, &b2).equal(&bias2.baddbmm(&a2, &b2, 1, 1)));
+        })
     }
 
     #[test]
@@ -626,53 +631,47 @@ mod tests {
     /// libtorch's values up to f32 rounding; split over two threads, its own values exactly.
     #[test]
     fn rust_gemm_products_equal_libtorchs_calls() {
-        tch::manual_seed(6);
-        let opts = (Kind::Float, Device::Cpu);
-        let close = |what: &str, x: &Tensor, y: &Tensor| {
-            assert_eq!(x.size(), y.size(), "{what}");
-            let scale = y.abs().max().double_value(&[]);
-            let diff = (x - y).abs().max().double_value(&[]);
-            assert!(scale > 0.0, "{what}: zero");
-            assert!(diff <= 1e-5 * scale, "{what}: {diff} apart (scale {scale})");
-        };
-        for (m, k, n) in [
-            (256, 256, 256),
-            (256, 14, 256),
-            (256, 256, 6),
-            (7, 3, 5),
-            (1, 9, 2),
-        ] {
-            let a = Tensor::randn([m, k], opts);
-            let b = Tensor::randn([k, n], opts);
-            assert!(on_rust_gemm(Gemm::RustGemm, &a, &b), "{m}x{k}x{n} routes");
-            assert!(!on_rust_gemm(Gemm::Mkl, &a, &b) && !on_rust_gemm(Gemm::Onednn, &a, &b));
-            let at = Tensor::randn([k, m], opts).tr();
-            let bt = Tensor::randn([n, k], opts).tr();
-            let bias = Tensor::randn([n], opts);
-            let a2 = Tensor::randn([2, k, m], opts).transpose(1, 2);
-            let b2 = Tensor::randn([2, k, n], opts);
-            let bias2 = Tensor::randn([2, 1, n], opts);
-            let what = |op: &str| format!("{op} {m}x{k}x{n}");
-            let g = Gemm::RustGemm;
-            close(&what("mm"), &mm(g, &a, &b), &a.mm(&b));
-            close(&what("mm of transposes"), &mm(g, &at, &bt), &at.mm(&bt));
-            close(
-                &what("addmm"),
-                &addmm(g, &bias, &at, &b),
-                &bias.addmm(&at, &b),
-            );
-            close(&what("bmm"), &bmm(g, &a2, &b2), &a2.bmm(&b2));
-            close(
-                &what("baddbmm"),
-                &baddbmm(g, &bias2, &a2, &b2),
-                &bias2.baddbmm(&a2, &b2, 1, 1),
-            );
-            // Split over two threads (the products of a serial update on two libtorch
-            // threads): its own values on one thread, bit for bit.
-            let one = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::None);
-            let two = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::Rayon(2));
-            assert!(one.equal(&two), "{} split in two", what("baddbmm"));
-        }
+        selftransfer_policy::with_torch_seed(6, || {
+            let opts = (Kind::Float, Device::Cpu);
+            for (m, k, n) in [
+                (256, 256, 256),
+                (256, 14, 256),
+                (256, 256, 6),
+                (7, 3, 5),
+                (1, 9, 2),
+            ] {
+                let a = Tensor::randn([m, k], opts);
+                let b = Tensor::randn([k, n], opts);
+                assert!(on_rust_gemm(Gemm::RustGemm, &a, &b), "{m}x{k}x{n} routes");
+                assert!(!on_rust_gemm(Gemm::Mkl, &a, &b) && !on_rust_gemm(Gemm::Onednn, &a, &b));
+                let at = Tensor::randn([k, m], opts).tr();
+                let bt = Tensor::randn([n, k], opts).tr();
+                let bias = Tensor::randn([n], opts);
+                let a2 = Tensor::randn([2, k, m], opts).transpose(1, 2);
+                let b2 = Tensor::randn([2, k, n], opts);
+                let bias2 = Tensor::randn([2, 1, n], opts);
+                let what = |op: &str| format!("{op} {m}x{k}x{n}");
+                let g = Gemm::RustGemm;
+                close(&what("mm"), &mm(g, &a, &b), &a.mm(&b));
+                close(&what("mm of transposes"), &mm(g, &at, &bt), &at.mm(&bt));
+                close(
+                    &what("addmm"),
+                    &addmm(g, &bias, &at, &b),
+                    &bias.addmm(&at, &b),
+                );
+                close(&what("bmm"), &bmm(g, &a2, &b2), &a2.bmm(&b2));
+                close(
+                    &what("baddbmm"),
+                    &baddbmm(g, &bias2, &a2, &b2),
+                    &bias2.baddbmm(&a2, &b2, 1, 1),
+                );
+                // Split over two threads (the products of a serial update on two libtorch
+                // threads): its own values on one thread, bit for bit.
+                let one = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::None);
+                let two = rust_gemm_split(&a2, &b2, Some(&bias2), gemm::Parallelism::Rayon(2));
+                assert!(one.equal(&two), "{} split in two", what("baddbmm"));
+            }
+        })
     }
 
     /// The gemm crate reads what the shapes say, so a product libtorch would refuse stops

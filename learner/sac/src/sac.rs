@@ -349,19 +349,20 @@ mod tests {
 
     /// A random batch of `rows` transitions; a third of them terminal.
     fn random_batch(rows: usize, obs_dim: usize, act_dim: usize, seed: i64) -> Batch {
-        tch::manual_seed(seed);
-        let opts = (Kind::Float, Device::Cpu);
-        let n = rows as i64;
-        Batch {
-            obs: Tensor::randn([n, obs_dim as i64], opts),
-            action: Tensor::rand([n, act_dim as i64], opts) * 2.0 - 1.0,
-            reward: Tensor::randn([n], opts),
-            next_obs: Tensor::randn([n, obs_dim as i64], opts),
-            terminated: Tensor::arange(n, opts)
-                .remainder(3)
-                .eq(0)
-                .to_kind(Kind::Float),
-        }
+        selftransfer_policy::with_torch_seed(seed as u64, || {
+            let opts = (Kind::Float, Device::Cpu);
+            let n = rows as i64;
+            Batch {
+                obs: Tensor::randn([n, obs_dim as i64], opts),
+                action: Tensor::rand([n, act_dim as i64], opts) * 2.0 - 1.0,
+                reward: Tensor::randn([n], opts),
+                next_obs: Tensor::randn([n, obs_dim as i64], opts),
+                terminated: Tensor::arange(n, opts)
+                    .remainder(3)
+                    .eq(0)
+                    .to_kind(Kind::Float),
+            }
+        })
     }
 
     #[test]
