@@ -353,22 +353,21 @@ fn rust_gemm_split(
     bias: Option<&Tensor>,
     parallelism: gemm::Parallelism,
 ) -> Tensor {
-    let (m, k, n) = dims(a, b);
     let (a_size, b_size) = (a.size(), b.size());
+    let rank = a_size.len();
     // The kernels read what the shapes say: a mismatch libtorch would refuse must not reach them.
     assert!(
-        a_size.len() == b_size.len()
-            && (a_size.len() == 2 || (a_size.len() == 3 && a_size[0] == b_size[0]))
-            && a_size[a_size.len() - 1] == b_size[b_size.len() - 2],
+        b_size.len() == rank
+            && (rank == 2 || (rank == 3 && a_size[0] == b_size[0]))
+            && a_size[rank - 1] == b_size[rank - 2],
         "rust_gemm: {a_size:?} . {b_size:?} is not a (batched) matrix product"
     );
-    let batched = a.dim() == 3;
-    let matrices = if batched { a.size()[0] } else { 1 };
-    let shape: Vec<i64> = if batched {
-        vec![matrices, m, n]
-    } else {
-        vec![m, n]
-    };
+    let (m, k, n) = (a_size[rank - 2], a_size[rank - 1], b_size[rank - 1]);
+    let batched = rank == 3;
+    let matrices = if batched { a_size[0] } else { 1 };
+    // `a`'s shape with `n` columns.
+    let mut shape = a_size;
+    shape[rank - 1] = n;
     let mut out = Tensor::empty(&shape, (Kind::Float, Device::Cpu));
     if let Some(bias) = bias {
         out.copy_(&bias.expand(&shape, false));
