@@ -69,7 +69,8 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
     let t = Instant::now();
     ProductClock::start();
     run(b.updates);
-    let by_shape = ProductClock::stop();
+    let clock = ProductClock::stop();
+    let by_shape = clock.products;
     let secs = t.elapsed().as_secs_f64();
     let updates_per_sec = b.updates as f64 / secs;
     let hidden = &learner.sac.config.hidden;
@@ -110,6 +111,13 @@ pub fn sac(b: &SacBench) -> Result<serde_json::Value> {
         "products_per_update": manual.then_some(products as f64 / b.updates as f64),
         "product_gflops": manual.then_some(update_flops / product_secs / 1e9),
         "product_shapes": manual.then_some(shapes),
+        // Wall time per update of each phase on the thread that ran it (`ClockTotals::phases`):
+        // side by side, the longer chain and the waits say how even the two threads are.
+        "phase_ms_per_update": clock
+            .phases
+            .iter()
+            .map(|(name, t)| (name.to_string(), serde_json::json!(per_update(t.time) * 1e3)))
+            .collect::<serde_json::Map<_, _>>(),
         "updates": b.updates,
         "obs_dim": b.obs_dim,
         "act_dim": b.act_dim,

@@ -33,99 +33,33 @@ impl Adam {
 
     /// `param <- param - lr m_hat / (sqrt(v_hat) + eps)` for the gradient `grad`.
     pub fn step(&mut self, param: &mut Tensor, grad: &Tensor) {
-        let (bias1, bias2_sqrt) = self.advance();
-        let (mut m, mut v) = (self.m.shallow_clone(), self.v.shallow_clone());
-        if self.fused_step(param, grad, &mut m, &mut v, bias1, bias2_sqrt) {
-            return;
+        self.begin_step().apply_flat(param, grad);
+    }
+
+    /// One step with the gradient given as the per-parameter gradients of a flat buffer's
+    /// views (in order), as autograd returns them.
+    pub fn step_grads(&mut self, param: &mut Tensor, grads: &[Tensor]) {
+        self.begin_step().apply(param, grads);
+    }
+
+    /// Counts a step and returns it, to be applied where the gradients are (an update's
+    /// critic chain steps the critics on its own thread).
+    pub fn begin_step(&mut self) -> AdamStep {
+        self.step += 1;
+        let t = self.step as i32;
+        AdamStep {
+            m: self.m.shallow_clone(),
+            v: self.v.shallow_clone(),
+            lr: self.lr,
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+            bias1: 1.0 - self.beta1.powi(t),
+            bias2_sqrt: (1.0 - self.beta2.powi(t)).sqrt(),
         }
-        tch::no_grad(|| {
-            let _ = self.m.lerp_(grad, 1.0 - self.beta1);
-            let _ = self
-                .v
-                .g_mul_scalar_(self.beta2)
-                .addcmul_(grad, &(grad * (1.0 - self.beta2)));
-            // addcdiv_ adds m / d; d carries the step size and the sign.
-            let denom = (self.v.sqrt() / bias2_sqrt + self.eps) * (-bias1 / self.lr);
-            let _ = param.addcdiv_(&self.m, &denom);
-        });
     }
 
     /// The optimiser's state as named tensors (for checkpoints).
-    /// One step with the gradient given as the per-parameter gradients of a flat buffer's
-    /// views (in order), as autograd returns them: the fused step reads them in place, without
-    /// concatenating them first.
-    pub fn step_grads(&mut self, param: &mut Tensor, grads: &[Tensor]) {
-        let total: usize = grads.iter().map(Tensor::numel).sum();
-        let fused = total == param.numel() && grads.iter().all(|g| fits_f32(g, g.numel()));
-        if !fused {
-            self.step(
-                param,
-                &selftransfer_policy::FlatParams::flatten_grads(grads),
-            );
-            return;
-        }
-        let (bias1, bias2_sqrt) = self.advance();
-        let mut offset = 0;
-        for g in grads {
-            let n = g.numel();
-            let mut segment = param.narrow(0, offset as i64, n as i64);
-            let (mut m, mut v) = (
-                self.m.narrow(0, offset as i64, n as i64),
-                self.v.narrow(0, offset as i64, n as i64),
-            );
-            let done = self.fused_step(&mut segment, g, &mut m, &mut v, bias1, bias2_sqrt);
-            debug_assert!(done, "segments of contiguous flat buffers are contiguous");
-            offset += n;
-        }
-    }
-
-    /// Counts the step; returns the bias corrections `1 - beta1^t` and `sqrt(1 - beta2^t)`.
-    fn advance(&mut self) -> (f64, f64) {
-        self.step += 1;
-        let t = self.step as i32;
-        (1.0 - self.beta1.powi(t), (1.0 - self.beta2.powi(t)).sqrt())
-    }
-
-    /// The step in one pass over four f32 buffers, for contiguous CPU tensors (the flat
-    /// parameter buffers of SAC and their moments). libtorch's version is nine passes with four
-    /// temporaries, each a separate dispatch and OpenMP region. Returns false (nothing done)
-    /// when a tensor does not fit.
-    fn fused_step(
-        &self,
-        param: &mut Tensor,
-        grad: &Tensor,
-        m: &mut Tensor,
-        v: &mut Tensor,
-        bias1: f64,
-        bias2_sqrt: f64,
-    ) -> bool {
-        let n = param.numel();
-        if !(fits_f32(param, n) && fits_f32(grad, n) && fits_f32(m, n) && fits_f32(v, n)) {
-            return false;
-        }
-        let (b1, b2, eps) = (self.beta1 as f32, self.beta2 as f32, self.eps as f32);
-        let step_size = (self.lr / bias1) as f32;
-        let inv_bias2_sqrt = (1.0 / bias2_sqrt) as f32;
-        // SAFETY: param, m and v are disjoint (the parameters and this optimiser's own
-        // moments, or same-offset slices of them) and the gradient is autograd's own tensor;
-        // each holds n contiguous f32 values on the CPU, checked above, and nothing else touches
-        // them during the step.
-        let (p, g, m, v) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(param.data_ptr() as *mut f32, n),
-                std::slice::from_raw_parts(grad.data_ptr() as *const f32, n),
-                std::slice::from_raw_parts_mut(m.data_ptr() as *mut f32, n),
-                std::slice::from_raw_parts_mut(v.data_ptr() as *mut f32, n),
-            )
-        };
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *m += (1.0 - b1) * (g - *m);
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= step_size * *m / (v.sqrt() * inv_bias2_sqrt + eps);
-        }
-        true
-    }
-
     pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
         vec![
             (format!("{prefix}.step"), Tensor::from(self.step)),
@@ -151,6 +85,98 @@ impl Adam {
                 .map_err(|e| e.to_string())?;
             Ok(())
         })
+    }
+}
+
+/// One counted Adam step ([`Adam::begin_step`]): its scalars and handles to the optimiser's
+/// moments. It can move to another thread (a `Tensor` is `Send`).
+pub struct AdamStep {
+    m: Tensor,
+    v: Tensor,
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    /// The bias corrections `1 - beta1^t` and `sqrt(1 - beta2^t)`.
+    bias1: f64,
+    bias2_sqrt: f64,
+}
+
+impl AdamStep {
+    /// The step for a flat gradient.
+    pub fn apply_flat(mut self, param: &mut Tensor, grad: &Tensor) {
+        let (mut m, mut v) = (self.m.shallow_clone(), self.v.shallow_clone());
+        if self.fused(param, grad, &mut m, &mut v) {
+            return;
+        }
+        tch::no_grad(|| {
+            let _ = self.m.lerp_(grad, 1.0 - self.beta1);
+            let _ = self
+                .v
+                .g_mul_scalar_(self.beta2)
+                .addcmul_(grad, &(grad * (1.0 - self.beta2)));
+            // addcdiv_ adds m / d; d carries the step size and the sign.
+            let denom = (self.v.sqrt() / self.bias2_sqrt + self.eps) * (-self.bias1 / self.lr);
+            let _ = param.addcdiv_(&self.m, &denom);
+        });
+    }
+
+    /// The step for the per-parameter gradients of a flat buffer's views (in order): the
+    /// fused step reads them in place, without concatenating them first.
+    pub fn apply(self, param: &mut Tensor, grads: &[Tensor]) {
+        let total: usize = grads.iter().map(Tensor::numel).sum();
+        let fused = total == param.numel() && grads.iter().all(|g| fits_f32(g, g.numel()));
+        if !fused {
+            self.apply_flat(
+                param,
+                &selftransfer_policy::FlatParams::flatten_grads(grads),
+            );
+            return;
+        }
+        let mut offset = 0;
+        for g in grads {
+            let n = g.numel();
+            let mut segment = param.narrow(0, offset as i64, n as i64);
+            let (mut m, mut v) = (
+                self.m.narrow(0, offset as i64, n as i64),
+                self.v.narrow(0, offset as i64, n as i64),
+            );
+            let done = self.fused(&mut segment, g, &mut m, &mut v);
+            debug_assert!(done, "segments of contiguous flat buffers are contiguous");
+            offset += n;
+        }
+    }
+
+    /// The step in one pass over four f32 buffers, for contiguous CPU tensors (the flat
+    /// parameter buffers of SAC and their moments). libtorch's version is nine passes with four
+    /// temporaries, each a separate dispatch and OpenMP region. Returns false (nothing done)
+    /// when a tensor does not fit.
+    fn fused(&self, param: &mut Tensor, grad: &Tensor, m: &mut Tensor, v: &mut Tensor) -> bool {
+        let n = param.numel();
+        if !(fits_f32(param, n) && fits_f32(grad, n) && fits_f32(m, n) && fits_f32(v, n)) {
+            return false;
+        }
+        let (b1, b2, eps) = (self.beta1 as f32, self.beta2 as f32, self.eps as f32);
+        let step_size = (self.lr / self.bias1) as f32;
+        let inv_bias2_sqrt = (1.0 / self.bias2_sqrt) as f32;
+        // SAFETY: param, m and v are disjoint (the parameters and this optimiser's own
+        // moments, or same-offset slices of them) and the gradient is autograd's own tensor;
+        // each holds n contiguous f32 values on the CPU, checked above, and nothing else touches
+        // them during the step (an update steps the critics once both chains have read them).
+        let (p, g, m, v) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(param.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts(grad.data_ptr() as *const f32, n),
+                std::slice::from_raw_parts_mut(m.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts_mut(v.data_ptr() as *mut f32, n),
+            )
+        };
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m += (1.0 - b1) * (g - *m);
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= step_size * *m / (v.sqrt() * inv_bias2_sqrt + eps);
+        }
+        true
     }
 }
 

@@ -79,13 +79,6 @@ impl TwinCritic {
         h.squeeze_dim(-1).to_kind(Kind::Float)
     }
 
-    /// `target <- (1 - tau) target + tau self`, in place, over the flat buffers.
-    pub fn polyak_into(&self, target: &mut TwinCritic, tau: f64) {
-        tch::no_grad(|| {
-            let _ = target.params.flat.lerp_(&self.params.flat, tau);
-        });
-    }
-
     pub fn parameters(&self) -> Vec<Tensor> {
         self.params
             .params
@@ -93,6 +86,14 @@ impl TwinCritic {
             .map(Tensor::shallow_clone)
             .collect()
     }
+}
+
+/// The Polyak step of the critics' targets, `target <- (1 - tau) target + tau critic`, in
+/// place over their flat parameter buffers.
+pub(crate) fn polyak(target: &mut Tensor, critic: &Tensor, tau: f64) {
+    tch::no_grad(|| {
+        let _ = target.lerp_(critic, tau);
+    });
 }
 
 #[cfg(test)]
@@ -141,7 +142,7 @@ mod tests {
         let critic = TwinCritic::new(1, 1, &[2], Device::Cpu);
         let mut target = TwinCritic::new(1, 1, &[2], Device::Cpu);
         let before: Vec<Tensor> = target.parameters().iter().map(|t| t.copy()).collect();
-        critic.polyak_into(&mut target, 0.25);
+        polyak(&mut target.params.flat, &critic.params.flat, 0.25);
         for ((t, b), s) in target
             .parameters()
             .iter()

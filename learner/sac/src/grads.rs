@@ -36,6 +36,7 @@ use selftransfer_policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Kind, Tensor};
 
 use crate::Batch;
+use crate::adam::AdamStep;
 use crate::products::{self, Gemm};
 
 /// Per-parameter gradients (in the order of each network's `FlatParams`) and the scalars the
@@ -191,15 +192,90 @@ fn critic_linear(gemm: Gemm) -> impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor {
     move |h, w, b| products::baddbmm(gemm, b, h, w)
 }
 
+/// The optimiser steps of an update, each applied by the chain that computes its gradient as
+/// soon as it may: the actor's after the policy chain, the critics' (with the Polyak step of
+/// their targets) after the critic chain, once the policy chain has read the critics for the
+/// last time. Side by side, each runs on its chain's thread, so neither waits for the other.
+pub(crate) struct Steps {
+    pub actor: AdamStep,
+    /// The actor's flat parameters.
+    pub actor_params: Tensor,
+    pub critic: AdamStep,
+    /// The critics' and their targets' flat parameters.
+    pub critic_params: Tensor,
+    pub target_params: Tensor,
+    pub tau: f64,
+}
+
+/// The critics' step (the critic chain's half of [`Steps`]).
+struct CriticStep {
+    adam: AdamStep,
+    params: Tensor,
+    target: Tensor,
+    tau: f64,
+}
+
+impl Steps {
+    fn split(self) -> ((AdamStep, Tensor), CriticStep) {
+        let critic = CriticStep {
+            adam: self.critic,
+            params: self.critic_params,
+            target: self.target_params,
+            tau: self.tau,
+        };
+        ((self.actor, self.actor_params), critic)
+    }
+
+    /// Both steps, after gradients computed elsewhere (autograd's).
+    pub(crate) fn apply(self, actor_grads: &[Tensor], critic_grads: &[Tensor]) {
+        let (actor, critic) = self.split();
+        step_actor(actor, actor_grads);
+        critic.apply(critic_grads);
+    }
+}
+
+fn step_actor((adam, mut params): (AdamStep, Tensor), grads: &[Tensor]) {
+    products::phase("actor step", || adam.apply(&mut params, grads));
+}
+
+impl CriticStep {
+    /// `theta <- Adam(theta, grads)`, then `theta' <- (1 - tau) theta' + tau theta`.
+    fn apply(mut self, grads: &[Tensor]) {
+        products::phase("critic step", || {
+            self.adam.apply(&mut self.params, grads);
+            crate::critic::polyak(&mut self.target, &self.params, self.tau);
+        });
+    }
+}
+
 /// The gradients of one update: the policy chain, then the critic chain, or both at once when a
-/// `ChainWorker` is given (`SacConfig::chains`).
-pub(crate) fn gradients(inp: &Inputs, worker: Option<&ChainWorker>) -> Gradients {
+/// `ChainWorker` is given (`SacConfig::chains`); with `steps`, each network is stepped as soon
+/// as its gradient is made.
+pub(crate) fn gradients(
+    inp: &Inputs,
+    worker: Option<&ChainWorker>,
+    steps: Option<Steps>,
+) -> Gradients {
+    let (actor_step, critic_step) = match steps.map(Steps::split) {
+        Some((actor, critic)) => (Some(actor), Some(critic)),
+        None => (None, None),
+    };
     let (policy, critic) = match worker {
-        Some(worker) => parallel_chains(inp, worker),
+        Some(worker) => parallel_chains(inp, worker, actor_step, critic_step),
         None => tch::no_grad(|| {
             let mut next = None;
-            let policy = policy_chain(inp, |n| next = Some(n));
-            let critic = critic_chain(&CriticInputs::of(inp), || next.take().expect("sent"));
+            let policy = products::phase("policy chain", || {
+                policy_chain(inp, |n| next = Some(n), || {})
+            });
+            if let Some(step) = actor_step {
+                step_actor(step, &policy.grads);
+            }
+            let critic = products::phase("critic chain", || {
+                critic_chain(&CriticInputs::of(inp), || next.take().expect("sent"))
+            });
+            if let Some(step) = critic_step {
+                step.apply(&critic.grads);
+            }
             (policy, critic)
         }),
     };
@@ -266,9 +342,16 @@ impl Drop for ChainWorker {
 }
 
 /// The two chains at once: the critic chain on the worker, which starts with the critics at
-/// `(s, a)` while this thread runs the actor, and takes `a'` from it through a channel.
+/// `(s, a)` while this thread runs the actor, and takes `a'` from it through a channel; it
+/// steps the critics once this thread has read them for the last time (a second channel), while
+/// this thread finishes the actor's backward pass and steps the actor.
 /// Both chains use the libtorch threads each thread has (`set_update_threads` halves them).
-fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut) {
+fn parallel_chains(
+    inp: &Inputs,
+    worker: &ChainWorker,
+    actor_step: Option<(AdamStep, Tensor)>,
+    critic_step: Option<CriticStep>,
+) -> (PolicyOut, CriticOut) {
     // Handles of the worker's own (a `Tensor` is `Send`, not `Sync`).
     let shallow = |layers: &[(Tensor, Tensor)]| -> Vec<(Tensor, Tensor)> {
         layers
@@ -280,6 +363,7 @@ fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut)
     let batch = inp.batch.shallow_clone();
     let (alpha, gamma, gemm) = (inp.alpha, inp.gamma, inp.gemm);
     let (next_tx, next_rx) = mpsc::sync_channel::<NextSamples>(1);
+    let (critics_read_tx, critics_read_rx) = mpsc::sync_channel::<()>(1);
     let critic_out = worker.spawn(move || {
         tch::no_grad(|| {
             let ci = CriticInputs {
@@ -290,15 +374,40 @@ fn parallel_chains(inp: &Inputs, worker: &ChainWorker) -> (PolicyOut, CriticOut)
                 gamma,
                 gemm,
             };
-            critic_chain(&ci, || next_rx.recv().expect("the policy chain sends a'"))
+            let out = products::phase("critic chain", || {
+                critic_chain(&ci, || {
+                    products::phase("critic chain waits for a'", || {
+                        next_rx.recv().expect("the policy chain sends a'")
+                    })
+                })
+            });
+            // No message: the policy chain failed, and the update with it.
+            if let Some(step) = critic_step
+                && critics_read_rx.recv().is_ok()
+            {
+                step.apply(&out.grads);
+            }
+            out
         })
     });
     let policy = tch::no_grad(|| {
-        policy_chain(inp, |n| {
-            next_tx.send(n).expect("the critic chain waits for a'")
+        products::phase("policy chain", || {
+            policy_chain(
+                inp,
+                |n| next_tx.send(n).expect("the critic chain waits for a'"),
+                // Unheard (an error) where no step waits for it.
+                || {
+                    let _ = critics_read_tx.send(());
+                },
+            )
         })
     });
-    let critic = critic_out.recv().expect("the critic chain failed");
+    if let Some(step) = actor_step {
+        step_actor(step, &policy.grads);
+    }
+    let critic = products::phase("policy chain waits for the critic chain", || {
+        critic_out.recv().expect("the critic chain failed")
+    });
     (policy, critic)
 }
 
@@ -317,8 +426,13 @@ struct NextSamples {
 
 /// The policy chain: the actor over `[s; s']`, the critics at `(s, a~)`, and the backward pass
 /// of `L_pi` to the actor's parameters. `send_next` gets the squashed samples of the `s'` rows
-/// (the critic chain's target) as soon as the actor's forward pass has made them.
-fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut {
+/// (the critic chain's target) as soon as the actor's forward pass has made them, and
+/// `critics_read` is called once the critics' weights are read for the last time.
+fn policy_chain(
+    inp: &Inputs,
+    send_next: impl FnOnce(NextSamples),
+    critics_read: impl FnOnce(),
+) -> PolicyOut {
     let (obs, next_obs) = (&inp.batch.obs, &inp.batch.next_obs);
     let b = obs.size()[0] as usize;
     let d = inp.noise.len() / (2 * b);
@@ -378,6 +492,7 @@ fn policy_chain(inp: &Inputs, send_next: impl FnOnce(NextSamples)) -> PolicyOut 
             Kind::Float,
         ),
     ); // [B, d]
+    critics_read();
 
     // The actor's head, rows of s only, then its trunk.
     let mut d_head = vec![0.0f32; b * 2 * d];

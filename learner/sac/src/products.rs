@@ -240,6 +240,7 @@ fn count(_: &Tensor, _: &Tensor) {}
 
 static CLOCK_ON: AtomicBool = AtomicBool::new(false);
 static CLOCK: Mutex<BTreeMap<ProductShape, ShapeTotals>> = Mutex::new(BTreeMap::new());
+static PHASES: Mutex<BTreeMap<&'static str, ShapeTotals>> = Mutex::new(BTreeMap::new());
 
 /// One kind of product an update runs: the call, `a [c, m, k] . b [c, k, n]` (`c` = 1 for the
 /// unbatched calls), whether each operand is a transposed view, and the route it takes:
@@ -270,24 +271,60 @@ pub struct ShapeTotals {
 
 /// The time the hand-written update spends in its matrix products (each function of this
 /// module, conversions to and from oneDNN included), per product shape and summed over the
-/// threads that call them: `bench sac`'s split of an update into products and everything
-/// else. Process-wide; while it is off, a product pays one relaxed load.
+/// threads that call them, and in each of its phases ([`phase`]): `bench sac`'s split of an
+/// update. Process-wide; while it is off, a product or a phase pays one relaxed load.
 pub struct ProductClock;
+
+/// What [`ProductClock`] counted between `start` and `stop`.
+#[derive(Clone, Debug, Default)]
+pub struct ClockTotals {
+    /// Per product shape.
+    pub products: Vec<(ProductShape, ShapeTotals)>,
+    /// Per phase of the update, the wall time on the thread that ran it: `noise` (the draws of
+    /// eps), `gradients` (on the updating thread: both chains and both optimiser steps),
+    /// `policy chain` and `critic chain` (each on its own thread when they run side by side),
+    /// `actor step` and `critic step` (Adam, and for the critics the Polyak step of their
+    /// targets, each after its chain), and side by side only `critic chain waits for a'`
+    /// (inside the critic chain) and `policy chain waits for the critic chain`.
+    pub phases: Vec<(&'static str, ShapeTotals)>,
+}
 
 impl ProductClock {
     /// Clears the totals and starts counting.
     pub fn start() {
         CLOCK.lock().unwrap_or_else(|e| e.into_inner()).clear();
+        PHASES.lock().unwrap_or_else(|e| e.into_inner()).clear();
         CLOCK_ON.store(true, Ordering::Relaxed);
     }
 
-    /// Stops counting; returns the totals of each shape since `start`.
-    pub fn stop() -> Vec<(ProductShape, ShapeTotals)> {
+    /// Stops counting; returns the totals of each shape and phase since `start`.
+    pub fn stop() -> ClockTotals {
         CLOCK_ON.store(false, Ordering::Relaxed);
-        std::mem::take(&mut *CLOCK.lock().unwrap_or_else(|e| e.into_inner()))
-            .into_iter()
-            .collect()
+        fn take<K, V>(m: &Mutex<BTreeMap<K, V>>) -> BTreeMap<K, V> {
+            std::mem::take(&mut *m.lock().unwrap_or_else(|e| e.into_inner()))
+        }
+        ClockTotals {
+            products: take(&CLOCK).into_iter().collect(),
+            phases: take(&PHASES).into_iter().collect(),
+        }
     }
+}
+
+/// Runs `f`, one phase of an update (a name of [`ClockTotals::phases`]), on the
+/// [`ProductClock`] when it is on.
+#[inline]
+pub(crate) fn phase<T>(name: &'static str, f: impl FnOnce() -> T) -> T {
+    if !CLOCK_ON.load(Ordering::Relaxed) {
+        return f();
+    }
+    let start = Instant::now();
+    let out = f();
+    let time = start.elapsed();
+    let mut phases = PHASES.lock().unwrap_or_else(|e| e.into_inner());
+    let totals = phases.entry(name).or_default();
+    totals.calls += 1;
+    totals.time += time;
+    out
 }
 
 /// Whether a matrix (the last two dimensions) is a transposed view: unit stride across rows.

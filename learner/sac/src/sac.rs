@@ -21,7 +21,7 @@ use selftransfer_policy::{ActionScale, ActorConfig, GaussianActor, with_torch_se
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::ScalarAdam;
-use crate::{Adam, Backward, Batch, Chains, Gemm, SacConfig, TwinCritic, grads};
+use crate::{Adam, Backward, Batch, Chains, Gemm, SacConfig, TwinCritic, grads, products};
 
 /// Scalars of one update (read back only when asked for: each costs a synchronisation).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -142,6 +142,7 @@ impl Sac {
         batch: &Batch,
         gemm: Gemm,
         worker: Option<&grads::ChainWorker>,
+        steps: Option<grads::Steps>,
     ) -> grads::Gradients {
         let precision = self.config.precision;
         grads::gradients(
@@ -156,7 +157,21 @@ impl Sac {
                 gemm,
             },
             worker,
+            steps,
         )
+    }
+
+    /// This update's optimiser steps of the actor and the critics (counted now, applied where
+    /// the gradients are made).
+    fn begin_steps(&mut self) -> grads::Steps {
+        grads::Steps {
+            actor: self.actor_opt.begin_step(),
+            actor_params: self.actor.params.flat.shallow_clone(),
+            critic: self.critic_opt.begin_step(),
+            critic_params: self.critic.params.flat.shallow_clone(),
+            target_params: self.critic_target.params.flat.shallow_clone(),
+            tau: self.config.tau,
+        }
     }
 
     /// One gradient update of critics, actor and temperature, then the Polyak step.
@@ -167,18 +182,21 @@ impl Sac {
         want_stats: bool,
     ) -> Option<UpdateStats> {
         let rows = batch.reward.size()[0];
-        self.draw_noise(rows, rng);
+        products::phase("noise", || self.draw_noise(rows, rng));
         let alpha = self.alpha();
-        let g = if self.manual_backward() {
-            self.manual_gradients(batch, Gemm::current(), self.chain_worker.as_ref())
-        } else {
-            self.autograd_gradients(batch, alpha, want_stats)
-        };
-        self.actor_opt
-            .step_grads(&mut self.actor.params.flat, &g.actor);
-        self.critic_opt
-            .step_grads(&mut self.critic.params.flat, &g.critic);
-
+        // The actor's and the critics' steps (and the targets' Polyak step) are taken inside
+        // the hand-written gradients, by the chain that makes each gradient.
+        let steps = self.begin_steps();
+        let g = products::phase("gradients", || {
+            if self.manual_backward() {
+                let worker = self.chain_worker.as_ref();
+                self.manual_gradients(batch, Gemm::current(), worker, Some(steps))
+            } else {
+                let g = self.autograd_gradients(batch, alpha, want_stats);
+                steps.apply(&g.actor, &g.critic);
+                g
+            }
+        });
         // L_alpha = -log_alpha E[log pi + H_target], so dL/dlog_alpha = -E[log pi + H_target].
         let alpha_grad = -(g.mean_log_pi + self.target_entropy);
         let old_log_alpha = self.log_alpha;
@@ -188,8 +206,6 @@ impl Sac {
             self.config.alpha_lr,
             self.config.adam_eps,
         );
-        self.critic
-            .polyak_into(&mut self.critic_target, self.config.tau);
 
         want_stats.then(|| UpdateStats {
             critic_loss: g.critic_loss,
@@ -409,7 +425,7 @@ mod tests {
             let auto = agent.autograd_gradients(&batch, agent.alpha(), true);
             // The two chains one after the other, then side by side on the worker.
             for worker in [None, Some(&worker)] {
-                let manual = agent.manual_gradients(&batch, Gemm::current(), worker);
+                let manual = agent.manual_gradients(&batch, Gemm::current(), worker, None);
                 let pairs = auto.actor.iter().zip(&manual.actor).map(|p| ("actor", p));
                 let pairs = pairs.chain(
                     auto.critic
@@ -473,7 +489,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         agent.draw_noise(rows, &mut rng);
         let worker = grads::ChainWorker::start();
-        let run = |gemm, worker| agent.manual_gradients(&batch, gemm, worker);
+        let run = |gemm, worker| agent.manual_gradients(&batch, gemm, worker, None);
         let mkl = run(Gemm::Mkl, None);
         let others = [Gemm::Onednn, Gemm::RustGemm];
         for (gemm, worker) in others
@@ -522,7 +538,7 @@ mod tests {
             agent.draw_noise(rows as i64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2));
             for gemm in [Gemm::Mkl, Gemm::Onednn, Gemm::RustGemm] {
                 let before = crate::products::FLOPS.with(|f| f.get());
-                agent.manual_gradients(&batch, gemm, None);
+                agent.manual_gradients(&batch, gemm, None, None);
                 let counted = crate::products::FLOPS.with(|f| f.get()) - before;
                 assert_eq!(
                     counted,

@@ -47,7 +47,8 @@ fn updates(learner: &mut Learner, n: usize) {
 
 /// Off, nothing is counted; on, one update's shapes make `update_flops`' flops, every update
 /// runs the same products, and the time in them is positive and at most the wall time of each
-/// thread that runs a chain.
+/// thread that runs a chain; every phase is timed once an update, the chains and the optimiser
+/// steps within the gradients.
 #[test]
 fn product_clock_counts_each_updates_products() {
     for chains in [Chains::Serial, Chains::Parallel] {
@@ -62,18 +63,19 @@ fn product_clock_counts_each_updates_products() {
         ProductClock::stop();
         updates(&mut learner, 3);
         assert!(
-            ProductClock::stop().is_empty(),
+            ProductClock::stop().products.is_empty(),
             "{chains}: counted while off"
         );
 
         ProductClock::start();
         updates(&mut learner, 1);
-        let one = ProductClock::stop();
+        let one = ProductClock::stop().products;
         let wall = Instant::now();
         ProductClock::start();
         updates(&mut learner, 10);
-        let ten = ProductClock::stop();
+        let clock = ProductClock::stop();
         let wall = wall.elapsed();
+        let ten = clock.products;
         // Every product of the manual update, by the flop count of `update_flops`.
         let flops: u64 = one.iter().map(|(s, t)| s.flops() * t.calls).sum();
         assert_eq!(
@@ -95,6 +97,42 @@ fn product_clock_counts_each_updates_products() {
         assert!(
             time <= wall * threads,
             "{chains}: {time:?} in products in {wall:?}"
+        );
+
+        // Each phase once an update; the chains and the steps run inside `gradients`, and the
+        // updating thread's phases inside the wall time.
+        let mut names = vec![
+            "actor step",
+            "critic chain",
+            "critic step",
+            "gradients",
+            "noise",
+            "policy chain",
+        ];
+        if chains == Chains::Parallel {
+            names.extend([
+                "critic chain waits for a'",
+                "policy chain waits for the critic chain",
+            ]);
+            names.sort();
+        }
+        let phases: Vec<&str> = clock.phases.iter().map(|(name, _)| *name).collect();
+        assert_eq!(phases, names, "{chains}");
+        let time_of = |name: &str| {
+            let (_, t) = clock.phases.iter().find(|(n, _)| *n == name).unwrap();
+            assert_eq!(t.calls, 10, "{chains}: {name} calls");
+            t.time
+        };
+        for part in ["policy chain", "critic chain", "actor step", "critic step"] {
+            assert!(
+                time_of(part) <= time_of("gradients"),
+                "{chains}: {part} outlasts the gradients"
+            );
+        }
+        let updating = time_of("gradients") + time_of("noise");
+        assert!(
+            updating <= wall,
+            "{chains}: {updating:?} of phases in {wall:?}"
         );
     }
 }
