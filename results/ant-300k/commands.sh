@@ -4,7 +4,7 @@
 # running grid), two runs at a time with one libtorch thread each. A run folder holding
 # summary.json is done; an interrupted run resumes from its last checkpoint on the same
 # machine, or starts again on a new one. SELFTRANSFER_GEMM=mkl keeps every run's f32 products on
-# MKL (auto would move the large ones to oneDNN on AMD CPUs with AVX-512).
+# MKL (auto would move them to the gemm crate on AMD CPUs with AVX-512).
 set -euo pipefail
 cp ~/.cache/selftransfer/target/release/selftransfer /tmp/selftransfer-grid
 SELFTRANSFER_GEMM=mkl /tmp/selftransfer-grid experiment experiments/ant-300k.toml --out results/ant-300k --jobs 2
