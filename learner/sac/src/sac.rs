@@ -174,7 +174,8 @@ impl Sac {
         }
     }
 
-    /// One gradient update of critics, actor and temperature, then the Polyak step.
+    /// One gradient update of critics, actor and temperature, with the Polyak step of the
+    /// critics' targets.
     pub fn update(
         &mut self,
         batch: &Batch,
