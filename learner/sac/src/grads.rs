@@ -197,45 +197,36 @@ fn critic_linear(gemm: Gemm) -> impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor {
 /// their targets) after the critic chain, once the policy chain has read the critics for the
 /// last time. Side by side, each runs on its chain's thread, so neither waits for the other.
 pub(crate) struct Steps {
-    pub actor: AdamStep,
-    /// The actor's flat parameters.
-    pub actor_params: Tensor,
-    pub critic: AdamStep,
-    /// The critics' and their targets' flat parameters.
-    pub critic_params: Tensor,
-    pub target_params: Tensor,
+    pub actor: ActorStep,
+    pub critic: CriticStep,
+}
+
+/// The actor's Adam step and its flat parameters.
+pub(crate) struct ActorStep {
+    pub adam: AdamStep,
+    pub params: Tensor,
+}
+
+/// The critics' Adam step, their flat parameters and their targets'.
+pub(crate) struct CriticStep {
+    pub adam: AdamStep,
+    pub params: Tensor,
+    pub target: Tensor,
     pub tau: f64,
 }
 
-/// The critics' step (the critic chain's half of [`Steps`]).
-struct CriticStep {
-    adam: AdamStep,
-    params: Tensor,
-    target: Tensor,
-    tau: f64,
-}
-
 impl Steps {
-    fn split(self) -> ((AdamStep, Tensor), CriticStep) {
-        let critic = CriticStep {
-            adam: self.critic,
-            params: self.critic_params,
-            target: self.target_params,
-            tau: self.tau,
-        };
-        ((self.actor, self.actor_params), critic)
-    }
-
     /// Both steps, after gradients computed elsewhere (autograd's).
     pub(crate) fn apply(self, actor_grads: &[Tensor], critic_grads: &[Tensor]) {
-        let (actor, critic) = self.split();
-        step_actor(actor, actor_grads);
-        critic.apply(critic_grads);
+        self.actor.apply(actor_grads);
+        self.critic.apply(critic_grads);
     }
 }
 
-fn step_actor((adam, mut params): (AdamStep, Tensor), grads: &[Tensor]) {
-    products::phase("actor step", || adam.apply(&mut params, grads));
+impl ActorStep {
+    fn apply(mut self, grads: &[Tensor]) {
+        products::phase("actor step", || self.adam.apply(&mut self.params, grads));
+    }
 }
 
 impl CriticStep {
@@ -256,10 +247,7 @@ pub(crate) fn gradients(
     worker: Option<&ChainWorker>,
     steps: Option<Steps>,
 ) -> Gradients {
-    let (actor_step, critic_step) = match steps.map(Steps::split) {
-        Some((actor, critic)) => (Some(actor), Some(critic)),
-        None => (None, None),
-    };
+    let (actor_step, critic_step) = steps.map(|s| (s.actor, s.critic)).unzip();
     let (policy, critic) = match worker {
         Some(worker) => parallel_chains(inp, worker, actor_step, critic_step),
         None => tch::no_grad(|| {
@@ -268,7 +256,7 @@ pub(crate) fn gradients(
                 policy_chain(inp, |n| next = Some(n), || {})
             });
             if let Some(step) = actor_step {
-                step_actor(step, &policy.grads);
+                step.apply(&policy.grads);
             }
             let critic = products::phase("critic chain", || {
                 critic_chain(&CriticInputs::of(inp), || next.take().expect("sent"))
@@ -349,7 +337,7 @@ impl Drop for ChainWorker {
 fn parallel_chains(
     inp: &Inputs,
     worker: &ChainWorker,
-    actor_step: Option<(AdamStep, Tensor)>,
+    actor_step: Option<ActorStep>,
     critic_step: Option<CriticStep>,
 ) -> (PolicyOut, CriticOut) {
     // Handles of the worker's own (a `Tensor` is `Send`, not `Sync`).
@@ -403,7 +391,7 @@ fn parallel_chains(
         })
     });
     if let Some(step) = actor_step {
-        step_actor(step, &policy.grads);
+        step.apply(&policy.grads);
     }
     let critic = products::phase("policy chain waits for the critic chain", || {
         critic_out.recv().expect("the critic chain failed")

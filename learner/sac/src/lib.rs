@@ -22,7 +22,7 @@ pub use critic::TwinCritic;
 pub use dpd::{DistillStats, Distiller, DpdConfig, StudentQ, TeacherBatch};
 pub use grads::update_flops;
 pub use learner::{Counters, Learner};
-pub use products::{ClockTotals, Gemm, ProductClock, ProductShape, ShapeTotals, describe_gemm};
+pub use products::{CallTotals, ClockTotals, Gemm, ProductClock, ProductShape, describe_gemm};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use sac::{Sac, UpdateStats};
 pub use self_transfer::{ReplayOnReset, SelfTransferConfig, generation_seed};

@@ -239,8 +239,8 @@ fn count(a: &Tensor, b: &Tensor) {
 fn count(_: &Tensor, _: &Tensor) {}
 
 static CLOCK_ON: AtomicBool = AtomicBool::new(false);
-static CLOCK: Mutex<BTreeMap<ProductShape, ShapeTotals>> = Mutex::new(BTreeMap::new());
-static PHASES: Mutex<BTreeMap<&'static str, ShapeTotals>> = Mutex::new(BTreeMap::new());
+static CLOCK: Mutex<BTreeMap<ProductShape, CallTotals>> = Mutex::new(BTreeMap::new());
+static PHASES: Mutex<BTreeMap<&'static str, CallTotals>> = Mutex::new(BTreeMap::new());
 
 /// One kind of product an update runs: the call, `a [c, m, k] . b [c, k, n]` (`c` = 1 for the
 /// unbatched calls), whether each operand is a transposed view, and the route it takes:
@@ -262,9 +262,9 @@ impl ProductShape {
     }
 }
 
-/// The calls of one [`ProductShape`] and the time spent in them.
+/// The calls of one [`ProductShape`] or phase and the time spent in them.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct ShapeTotals {
+pub struct CallTotals {
     pub calls: u64,
     pub time: Duration,
 }
@@ -279,14 +279,14 @@ pub struct ProductClock;
 #[derive(Clone, Debug, Default)]
 pub struct ClockTotals {
     /// Per product shape.
-    pub products: Vec<(ProductShape, ShapeTotals)>,
+    pub products: Vec<(ProductShape, CallTotals)>,
     /// Per phase of the update, the wall time on the thread that ran it: `noise` (the draws of
     /// eps), `gradients` (on the updating thread: both chains and both optimiser steps),
     /// `policy chain` and `critic chain` (each on its own thread when they run side by side),
     /// `actor step` and `critic step` (Adam, and for the critics the Polyak step of their
     /// targets, each after its chain), and side by side only `critic chain waits for a'`
     /// (inside the critic chain) and `policy chain waits for the critic chain`.
-    pub phases: Vec<(&'static str, ShapeTotals)>,
+    pub phases: Vec<(&'static str, CallTotals)>,
 }
 
 impl ProductClock {
@@ -319,12 +319,16 @@ pub(crate) fn phase<T>(name: &'static str, f: impl FnOnce() -> T) -> T {
     }
     let start = Instant::now();
     let out = f();
-    let time = start.elapsed();
-    let mut phases = PHASES.lock().unwrap_or_else(|e| e.into_inner());
-    let totals = phases.entry(name).or_default();
-    totals.calls += 1;
-    totals.time += time;
+    add_call(&PHASES, name, start.elapsed());
     out
+}
+
+/// Counts one call of `key` that took `time` on one of the clock's maps.
+fn add_call<K: Ord>(totals: &Mutex<BTreeMap<K, CallTotals>>, key: K, time: Duration) {
+    let mut totals = totals.lock().unwrap_or_else(|e| e.into_inner());
+    let entry = totals.entry(key).or_default();
+    entry.calls += 1;
+    entry.time += time;
 }
 
 /// Whether a matrix (the last two dimensions) is a transposed view: unit stride across rows.
@@ -359,10 +363,7 @@ fn clocked(
         transposed: [is_transposed(a), is_transposed(b)],
         route: route.name(),
     };
-    let mut clock = CLOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let totals = clock.entry(shape).or_default();
-    totals.calls += 1;
-    totals.time += time;
+    add_call(&CLOCK, shape, time);
     out
 }
 

@@ -165,12 +165,16 @@ impl Sac {
     /// the gradients are made).
     fn begin_steps(&mut self) -> grads::Steps {
         grads::Steps {
-            actor: self.actor_opt.begin_step(),
-            actor_params: self.actor.params.flat.shallow_clone(),
-            critic: self.critic_opt.begin_step(),
-            critic_params: self.critic.params.flat.shallow_clone(),
-            target_params: self.critic_target.params.flat.shallow_clone(),
-            tau: self.config.tau,
+            actor: grads::ActorStep {
+                adam: self.actor_opt.begin_step(),
+                params: self.actor.params.flat.shallow_clone(),
+            },
+            critic: grads::CriticStep {
+                adam: self.critic_opt.begin_step(),
+                params: self.critic.params.flat.shallow_clone(),
+                target: self.critic_target.params.flat.shallow_clone(),
+                tau: self.config.tau,
+            },
         }
     }
 
