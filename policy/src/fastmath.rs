@@ -17,7 +17,11 @@
 // Lane loops index several arrays by the lane number: the idiom LLVM vectorises best.
 #![allow(clippy::needless_range_loop)]
 
-/// Lanes per vector: 16 `f32` fill one AVX-512 register (two AVX2 registers).
+/// Lanes per vector: 16 `f32` fill one AVX-512 register (two AVX2 registers). The AVX2 build
+/// runs the same 16 lanes: running the normals' lanes 8 at a time (one register each, a
+/// quarter of the stack accesses) measured slower, 0.92x in the median of 10 alternating runs
+/// of `sampled` and `min` at d = 8 (forced AVX2 on an AMD EPYC Zen 5), and the scores' loops
+/// at 8 lanes made LLVM vectorise across blocks instead (0.60-0.72x in three alternating runs).
 pub const W: usize = 16;
 
 /// `a * b + c`, fused when `FMA`.
