@@ -205,14 +205,19 @@ fn uniform_open0<const FMA: bool>(x: u32) -> f32 {
 /// Box–Muller: two independent standard normals from two 32-bit uniforms.
 #[inline(always)]
 pub fn box_muller<const FMA: bool>(x1: u32, x2: u32) -> (f32, f32) {
-    let u1 = uniform_open0::<FMA>(x1);
-    // Radius sqrt(-2 ln u1) = sqrt(2) sqrt(-ln u1); circle_point carries the sqrt(2).
+    let r = box_muller_radius::<FMA>(x1);
+    let (a, b) = circle_point::<FMA>(x2);
+    (r * a, r * b)
+}
+
+/// Box–Muller's radius over `sqrt(2)`, `sqrt(-ln u1)`, from the 32 bits of `u1`
+/// (`circle_point` carries the `sqrt(2)`).
+#[inline(always)]
+fn box_muller_radius<const FMA: bool>(x1: u32) -> f32 {
     // No guard before the root: neg_ln is >= 0 on (0, 1]. Its last step is fma(z, w, a) with
     // z = f^2, w = 1/2 - f P(f) > 0 and a = -e ln 2 - f >= 0 (e = 0 only for f <= 0), and the
     // test checks every float in [1/2, 1].
-    let r = neg_ln::<FMA>(u1).sqrt();
-    let (a, b) = circle_point::<FMA>(x2);
-    (r * a, r * b)
+    neg_ln::<FMA>(uniform_open0::<FMA>(x1)).sqrt()
 }
 
 /// Uniform in [0, 1) on the grid `k 2^-24`, as `rand` makes an `f32` from 32 bits.
@@ -283,16 +288,47 @@ impl Lanes {
 
     /// Fills `out` (whose length is a multiple of `2 W`) with independent standard normals:
     /// each Box–Muller step makes `2 W`, the cosines into the first `W`, the sines after them.
+    ///
+    /// `STAGED` makes them in three passes over `out`: the random bits, the radii, then the
+    /// points on the circle times the radii. Each pass is a loop of short, independent
+    /// iterations, so an out-of-order core overlaps the long dependency chains of `ln`, the
+    /// root and the polynomials across many candidates, where one pass doing it all waits on
+    /// them. The numbers are the same either way.
     #[inline(always)]
-    pub fn fill_normals<const FMA: bool>(&mut self, out: &mut [f32]) {
+    pub fn fill_normals<const FMA: bool, const STAGED: bool>(&mut self, out: &mut [f32]) {
         debug_assert_eq!(out.len() % (2 * W), 0);
+        if !STAGED {
+            for pair in out.chunks_exact_mut(2 * W) {
+                let (x1, x2) = (self.next(), self.next());
+                let (lo, hi) = pair.split_at_mut(W);
+                for j in 0..W {
+                    let (a, b) = box_muller::<FMA>(x1[j], x2[j]);
+                    lo[j] = a;
+                    hi[j] = b;
+                }
+            }
+            return;
+        }
         for pair in out.chunks_exact_mut(2 * W) {
             let (x1, x2) = (self.next(), self.next());
             let (lo, hi) = pair.split_at_mut(W);
             for j in 0..W {
-                let (a, b) = box_muller::<FMA>(x1[j], x2[j]);
-                lo[j] = a;
-                hi[j] = b;
+                lo[j] = f32::from_bits(x1[j]);
+                hi[j] = f32::from_bits(x2[j]);
+            }
+        }
+        for pair in out.chunks_exact_mut(2 * W) {
+            for x in &mut pair[..W] {
+                *x = box_muller_radius::<FMA>(x.to_bits());
+            }
+        }
+        for pair in out.chunks_exact_mut(2 * W) {
+            let (lo, hi) = pair.split_at_mut(W);
+            for j in 0..W {
+                let (a, b) = circle_point::<FMA>(hi[j].to_bits());
+                let r = lo[j];
+                lo[j] = r * a;
+                hi[j] = r * b;
             }
         }
     }
@@ -535,12 +571,21 @@ mod tests {
         for fma_on in [true, false] {
             let mut lanes = Lanes::seed_from_u64(42 + u64::from(fma_on));
             let n = 1 << 21;
-            let mut xs = vec![0.0f32; n];
+            let (mut xs, mut staged) = (vec![0.0f32; n], vec![0.0f32; n]);
+            let mut lanes2 = lanes.clone();
             if fma_on {
-                lanes.fill_normals::<true>(&mut xs);
+                lanes.fill_normals::<true, false>(&mut xs);
+                lanes2.fill_normals::<true, true>(&mut staged);
             } else {
-                lanes.fill_normals::<false>(&mut xs);
+                lanes.fill_normals::<false, false>(&mut xs);
+                lanes2.fill_normals::<false, true>(&mut staged);
             }
+            // The staged passes compute the same numbers.
+            assert!(
+                xs.iter()
+                    .zip(&staged)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+            );
             assert!(xs.iter().all(|x| x.is_finite()));
             let nf = n as f64;
             let m = xs.iter().map(|&x| f64::from(x)).sum::<f64>() / nf;

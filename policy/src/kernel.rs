@@ -311,13 +311,13 @@ trait Isa {
 }
 
 macro_rules! isa {
-    ($name:ident, $fma:expr $(, $features:literal)?) => {
+    ($name:ident, $fma:expr, $staged_normals:expr $(, $features:literal)?) => {
         struct $name;
         impl Isa for $name {
             $(#[target_feature(enable = $features)])?
             #[inline(never)]
             unsafe fn normals(lanes: &mut Lanes, out: &mut [f32]) {
-                lanes.fill_normals::<{ $fma }>(out)
+                lanes.fill_normals::<{ $fma }, { $staged_normals }>(out)
             }
             $(#[target_feature(enable = $features)])?
             #[inline(never)]
@@ -356,11 +356,19 @@ macro_rules! isa {
     };
 }
 
+// The third argument stages the normals (`Lanes::fill_normals`): on an AMD EPYC Zen 3 it made
+// the AVX2 build's d = 8 query 1.06-1.08x faster in alternating runs, and gave the AVX-512
+// build nothing on a Zen 5 (results/peers/amd-epyc-zen3-staged-normals).
 #[cfg(target_arch = "x86_64")]
-isa!(Avx512, true, "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma");
+isa!(
+    Avx512,
+    true,
+    false,
+    "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma"
+);
 #[cfg(target_arch = "x86_64")]
-isa!(Avx2, true, "avx2,fma");
-isa!(Portable, PORTABLE_FMA);
+isa!(Avx2, true, true, "avx2,fma");
+isa!(Portable, PORTABLE_FMA, false);
 
 /// The `W`-lane block of `s` at `b`.
 #[inline(always)]
