@@ -290,10 +290,9 @@ impl Lanes {
     /// each Box–Muller step makes `2 W`, the cosines into the first `W`, the sines after them.
     ///
     /// `STAGED` makes them in three passes over `out`: the random bits, the radii, then the
-    /// points on the circle times the radii. Each pass is a loop of short, independent
-    /// iterations, so an out-of-order core overlaps the long dependency chains of `ln`, the
-    /// root and the polynomials across many candidates, where one pass doing it all waits on
-    /// them. The numbers are the same either way.
+    /// points on the circle times the radii, each pass a loop of short, independent
+    /// iterations (which build uses it, and why, is at `isa!` in kernel.rs). The numbers are
+    /// the same either way.
     #[inline(always)]
     pub fn fill_normals<const FMA: bool, const STAGED: bool>(&mut self, out: &mut [f32]) {
         debug_assert_eq!(out.len() % (2 * W), 0);
