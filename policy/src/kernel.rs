@@ -356,9 +356,9 @@ macro_rules! isa {
     };
 }
 
-// The third argument stages the normals (`Lanes::fill_normals`): on an AMD EPYC Zen 3 it made
-// the AVX2 build's d = 8 query 1.06-1.08x faster in alternating runs, and gave the AVX-512
-// build nothing on a Zen 5 (results/peers/amd-epyc-zen3-staged-normals).
+// The third argument stages the normals (`Lanes::fill_normals`): with it the AVX2 build's
+// d = 8 query is 1.06-1.08x faster on an AMD EPYC Zen 3 in alternating runs, while the
+// AVX-512 build gains nothing on a Zen 5 (results/peers/amd-epyc-zen3-staged-normals).
 #[cfg(target_arch = "x86_64")]
 isa!(
     Avx512,
